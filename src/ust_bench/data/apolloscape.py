@@ -1,0 +1,211 @@
+"""ApolloScape trajectory reader (ApolloScapeAuto/dataset-api, ``trajectory_prediction/readme.md``).
+
+Raw format: one observation per line, space-separated, 10 fields
+``frame_id object_id object_type position_x position_y position_z object_length object_width object_height
+heading``; world metres at 2 Hz; ``position_z`` and the box are ignored (the task is 2-D). Frame ids step by 1
+within continuous stretches and can jump: a jump is a run of missing frames, which the generic windowing never
+bridges. The test input ``prediction_test.txt`` has the same fields (its readme says 5; the file has 10, and we
+accept both), and every 6 consecutive frame ids form one independent sequence.
+
+This module only reads the raw format; windowing, splits and shards are generic.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Final
+
+import numpy as np
+
+from ust_bench.data.spec import APOLLOSCAPE
+from ust_bench.data.windows import Recording
+from ust_bench.errors import InputError
+
+FIELDS: Final[tuple[str, ...]] = (
+    "frame_id",
+    "object_id",
+    "object_type",
+    "position_x",
+    "position_y",
+    "position_z",
+    "object_length",
+    "object_width",
+    "object_height",
+    "heading",
+)
+#: Column counts accepted: the 10-field train/test format and the 5-field leaderboard format.
+ACCEPTED_COLUMNS: Final[tuple[int, ...]] = (10, 5)
+#: The validation split: files at sorted index i with i % 5 == 2 (docs/datasets.md; 10 of the 53 real files).
+VAL_EVERY: Final[int] = 5
+VAL_OFFSET: Final[int] = 2
+
+
+def parse_file(path: Path) -> np.ndarray:
+    """Parse and validate one raw file.
+
+    Args:
+        path: a 10- or 5-column ApolloScape text file.
+
+    Returns:
+        [R, 5] float64 array of ``frame_id, object_id, object_type, x, y``, in file order.
+
+    Raises:
+        InputError: on an empty file, a wrong column count, a non-numeric/NaN/inf field, an unknown type code or a
+            duplicate (frame_id, object_id) row; the message names the file, line and field.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, None, None, "no such file")
+    text = path.read_text(encoding="utf-8", errors="replace")
+    lines = text.splitlines()
+    # keep the original 1-based line numbers of non-blank lines
+    numbered = [(i + 1, ln) for i, ln in enumerate(lines) if ln.strip()]
+    if not numbered:
+        raise InputError(path, None, None, "empty file: no observations")
+    ncols = numbered[0][1].split().__len__()
+    if ncols not in ACCEPTED_COLUMNS:
+        raise InputError(path, numbered[0][0], None, f"expected {' or '.join(map(str, ACCEPTED_COLUMNS))} columns, got {ncols}")
+    tokens: list[str] = []
+    for lineno, ln in numbered:
+        parts = ln.split()
+        if len(parts) != ncols:
+            raise InputError(path, lineno, None, f"expected {ncols} columns like line {numbered[0][0]}, got {len(parts)}")
+        tokens.extend(parts)
+    try:
+        values = np.array(tokens, dtype=np.float64).reshape(len(numbered), ncols)
+    except ValueError:
+        for row, (lineno, ln) in enumerate(numbered):
+            for col, tok in enumerate(ln.split()):
+                try:
+                    float(tok)
+                except ValueError:
+                    raise InputError(path, lineno, FIELDS[col], f"not a number: {tok!r}") from None
+        raise  # pragma: no cover - numpy and float() disagree
+    bad = ~np.isfinite(values)
+    if bad.any():
+        row, col = map(int, np.argwhere(bad)[0])
+        raise InputError(path, numbered[row][0], FIELDS[col], f"not finite: {values[row, col]}")
+    frame, obj, typ = values[:, 0], values[:, 1], values[:, 2]
+    for col, arr in ((0, frame), (1, obj), (2, typ)):
+        frac = arr != np.round(arr)
+        if frac.any():
+            row = int(np.argmax(frac))
+            raise InputError(path, numbered[row][0], FIELDS[col], f"expected an integer, got {arr[row]}")
+    known = np.isin(typ, np.array(sorted(APOLLOSCAPE.type_map)))
+    if not known.all():
+        row = int(np.argmin(known))
+        raise InputError(
+            path, numbered[row][0], "object_type", f"unknown type code {int(typ[row])}; valid: {sorted(APOLLOSCAPE.type_map)}"
+        )
+    key = frame.astype(np.int64) * (1 << 32) + obj.astype(np.int64)
+    order = np.argsort(key, kind="stable")
+    dup = np.flatnonzero(key[order][1:] == key[order][:-1])
+    if len(dup):
+        first, second = sorted((int(order[dup[0]]), int(order[dup[0] + 1])))
+        raise InputError(
+            path,
+            numbered[second][0],
+            "object_id",
+            f"duplicate (frame_id, object_id) = ({int(frame[second])}, {int(obj[second])}), first on line "
+            f"{numbered[first][0]}",
+        )
+    return values[:, [0, 1, 2, 3, 4]]
+
+
+def _recording(name: str, path: Path, rows: np.ndarray, anchors: np.ndarray | None = None) -> Recording:
+    return Recording(
+        name=name,
+        source=path,
+        step=rows[:, 0].astype(np.int64),
+        t=rows[:, 0] * APOLLOSCAPE.dt,
+        track=rows[:, 1].astype(np.int64),
+        raw_type=rows[:, 2].astype(np.int16),
+        x=rows[:, 3].copy(),
+        y=rows[:, 4].copy(),
+        anchors=anchors,
+    )
+
+
+def read_train_file(path: Path) -> list[Recording]:
+    """Read one training file (one recording of about a minute) for sliding-window samples."""
+    path = Path(path)
+    return [_recording(path.stem, path, parse_file(path))]
+
+
+def test_sequences(rows: np.ndarray) -> list[np.ndarray]:
+    """Split test-format rows into sequences of ``hist_steps`` consecutive distinct frame ids (file order)."""
+    frame = rows[:, 0]
+    starts = np.flatnonzero(np.r_[True, frame[1:] != frame[:-1]])  # first row of each contiguous frame run
+    th = APOLLOSCAPE.hist_steps
+    bounds = list(starts[::th]) + [len(rows)]
+    return [rows[bounds[i] : bounds[i + 1]] for i in range(len(bounds) - 1)]
+
+
+def read_test_file(path: Path) -> list[Recording]:
+    """Read ``prediction_test.txt``: every 6 consecutive frames are one sequence, anchored at its last frame.
+
+    Raises:
+        InputError: when the number of frames is not a multiple of 6.
+    """
+    path = Path(path)
+    rows = parse_file(path)
+    seqs = test_sequences(rows)
+    th = APOLLOSCAPE.hist_steps
+    n_frames = int(np.count_nonzero(np.r_[True, rows[1:, 0] != rows[:-1, 0]]))
+    if n_frames % th:
+        raise InputError(path, None, "frame_id", f"{n_frames} frames is not a multiple of {th} (one sequence each)")
+    width = max(4, int(math.log10(max(len(seqs), 1))) + 1)
+    return [
+        _recording(f"{path.stem}#{i:0{width}d}", path, seq, anchors=np.array([int(seq[-1, 0])]))
+        for i, seq in enumerate(seqs)
+    ]
+
+
+def is_test_file(path: Path) -> bool:
+    """The official test input is recognised by name (``prediction_test*.txt``)."""
+    return Path(path).name.startswith("prediction_test")
+
+
+def discover(raw: Path | list[Path]) -> list[Path]:
+    """The raw files under a directory (``*.txt``, sorted) or an explicit list of files.
+
+    Raises:
+        InputError: for a missing directory or file, or a directory without ``.txt`` files.
+    """
+    if isinstance(raw, (list, tuple)):
+        files = [Path(p) for p in raw]
+        for p in files:
+            if not p.is_file():
+                raise InputError(p, None, None, "no such file")
+        return sorted(files)
+    raw = Path(raw)
+    if raw.is_file():
+        return [raw]
+    if not raw.is_dir():
+        raise InputError(raw, None, None, "no such directory")
+    files = sorted(p for p in raw.rglob("*.txt") if p.is_file())
+    if not files:
+        raise InputError(raw, None, None, "no ApolloScape .txt files in this directory")
+    return files
+
+
+def split_files(files: list[Path]) -> dict[str, list[Path]]:
+    """Deterministic file-level split: sorted by name, index i % 5 == 2 is validation, the rest training.
+
+    Whole files go to one side, so windows of one recording never land on both. A single file goes to training.
+    Test-input files (``prediction_test*``) form their own ``test`` split.
+    """
+    test = [p for p in files if is_test_file(p)]
+    train_like = sorted((p for p in files if not is_test_file(p)), key=lambda p: p.name)
+    out: dict[str, list[Path]] = {"train": [], "val": []}
+    for i, p in enumerate(train_like):
+        out["val" if (len(train_like) > 1 and i % VAL_EVERY == VAL_OFFSET) else "train"].append(p)
+    if test:
+        out["test"] = test
+    return out
+
+
+def read(path: Path) -> list[Recording]:
+    """Read any ApolloScape raw file: the test input as fixed sequences, anything else as one recording."""
+    return read_test_file(path) if is_test_file(path) else read_train_file(path)

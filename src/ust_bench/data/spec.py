@@ -1,0 +1,85 @@
+"""Dataset facts, one frozen ``DatasetSpec`` per dataset (paper section IV-A; official protocols in docs/).
+
+Generic code (windowing, collation, metrics) reads its lengths and rates from here; no dataset literals live
+elsewhere.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import IntEnum
+from typing import Final
+
+
+class AgentType(IntEnum):
+    """Canonical agent types. The codes equal ApolloScape's, which is the richest typed dataset here."""
+
+    UNKNOWN = 0  # Argoverse 1 gives no class label
+    CAR = 1  # ApolloScape "small vehicle", AV2 vehicle, NGSIM auto
+    TRUCK = 2  # ApolloScape "big vehicle", AV2 bus, NGSIM truck
+    PEDESTRIAN = 3
+    CYCLIST = 4  # ApolloScape "motorcyclist/bicyclist", AV2 cyclist/motorcyclist, NGSIM motorcycle
+    OTHER = 5  # ApolloScape "others", AV2 static/background/...; context only
+
+
+NUM_AGENT_TYPES: Final[int] = len(AgentType)
+
+#: Metric classes of the ApolloScape leaderboard: class name -> canonical types it pools, and its weight.
+METRIC_CLASSES: Final[dict[str, tuple[tuple[int, ...], float]]] = {
+    "vehicle": ((AgentType.CAR, AgentType.TRUCK), 0.20),
+    "pedestrian": ((AgentType.PEDESTRIAN,), 0.58),
+    "bicycle": ((AgentType.CYCLIST,), 0.22),
+}
+
+
+@dataclass(frozen=True)
+class DatasetSpec:
+    """Facts about one dataset's prediction task.
+
+    Attributes:
+        name: registry key.
+        dt: seconds between steps after any downsampling.
+        hist_steps: Th, observed steps including the current one.
+        fut_steps: Tf, predicted steps.
+        frame_stride: raw frames per step (NGSIM is recorded at 10 Hz and used at 5 Hz, so 2).
+        type_map: raw type code -> canonical AgentType.
+        target_types: canonical types that may be prediction targets.
+        has_types: whether the dataset labels agent types at all (Argoverse 1 does not).
+        has_maps: whether lane maps exist for this dataset.
+        splits: names of the splits a prepare produces.
+        window: "sliding" (every frame of a recording can end a history) or "fixed" (one window per sequence,
+            ending at step ``hist_steps - 1``).
+        min_future: valid future steps a training target needs.
+        context_range: metres; default neighbour range around the target's last position.
+    """
+
+    name: str
+    dt: float
+    hist_steps: int
+    fut_steps: int
+    type_map: dict[int, AgentType]
+    target_types: frozenset[int]
+    splits: tuple[str, ...]
+    window: str = "sliding"
+    frame_stride: int = 1
+    has_types: bool = True
+    has_maps: bool = False
+    min_future: int = 1
+    context_range: float = 50.0
+    metric_steps: tuple[int, ...] = field(default=())
+
+
+APOLLOSCAPE: Final = DatasetSpec(
+    name="apolloscape",
+    dt=0.5,  # 2 Hz (dataset-api readme)
+    hist_steps=6,  # 3 s observed
+    fut_steps=6,  # 3 s predicted
+    type_map={1: AgentType.CAR, 2: AgentType.TRUCK, 3: AgentType.PEDESTRIAN, 4: AgentType.CYCLIST, 5: AgentType.OTHER},
+    target_types=frozenset({1, 2, 3, 4}),  # type 5 is context only; the evaluator skips it
+    splits=("train", "val"),
+    window="sliding",
+    min_future=6,  # train/val targets need the full 3 s future, as the leaderboard scores all 6 frames
+    context_range=50.0,
+)
+
+SPECS: Final[dict[str, DatasetSpec]] = {APOLLOSCAPE.name: APOLLOSCAPE}

@@ -1,0 +1,260 @@
+"""Generic windowing: canonical observation rows -> point-set samples (paper section III-A).
+
+A reader turns one raw file into one or more :class:`Recording` s: flat arrays of observations in metres and
+seconds, with integer step indices. This module, which knows no raw format, cuts them into samples: one per
+(target agent, window), where a window is ``hist_steps`` observed steps ending at an *anchor* step and the
+``fut_steps`` that follow. All lengths come from :class:`~ust_bench.data.spec.DatasetSpec`.
+
+Conventions (docs/datasets.md states them for users):
+- Steps are integer indices. A gap in the step ids is a run of missing steps, never bridged: a window that
+  spans it simply has fewer points, and masked future steps.
+- Missing observations stay missing: no interpolation and no padding points.
+- Velocity is a finite difference of observed positions inside the window: backward where the previous step was
+  observed, else forward (never from the future), else absent (``has_vel = 0``).
+- Neighbours are the agents observed in the history window whose closest history point lies within
+  ``context_range`` metres of the target's last observed position; all their history points are kept.
+- Coordinates are relative to the target's last observed position; ``align_heading`` also rotates them so that
+  +x is the target's direction of travel over the history (when it moved at least ``min_heading_disp``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ust_bench.data.schema import NUM_POINT_FIELDS
+from ust_bench.data.spec import DatasetSpec
+
+
+@dataclass
+class Recording:
+    """Canonical observations of one recording (one raw file, or one sequence of a multi-sequence file).
+
+    Attributes:
+        name: recording name, usually the file stem (plus a sequence suffix).
+        source: the raw file it came from.
+        step: [R] int64 step index (raw frame id after any stride).
+        t: [R] float64 seconds.
+        track: [R] int64 agent id.
+        raw_type: [R] int16 type code as in the raw file.
+        x, y: [R] float64 metres, world frame.
+        targets: track ids that are prediction targets; None means every track of a target type.
+        anchors: step ids that end a history window; None means every step (sliding windows).
+    """
+
+    name: str
+    source: Path
+    step: np.ndarray
+    t: np.ndarray
+    track: np.ndarray
+    raw_type: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    targets: np.ndarray | None = None
+    anchors: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return len(self.step)
+
+
+@dataclass(frozen=True)
+class WindowParams:
+    """Conversion parameters; their hash keys the shard cache, so every one of them is a judgement call."""
+
+    context_range: float = 50.0  # m; neighbours whose closest history point is this near the target
+    context_types: tuple[int, ...] | None = None  # raw type codes kept as context (None: all)
+    align_heading: bool = False  # the paper says "current reference frame": translation only by default
+    min_heading_disp: float = 1.0  # m of history displacement needed to define a heading
+    min_future: int | None = None  # None: the spec's min_future; 0 keeps targets with no future (test input)
+    stride: int = 1  # anchors every `stride` steps in sliding mode
+    # Sliding windows whose history would start before the recording's first step are skipped: before it the
+    # scene was not recorded at all, which is not the same as an agent missing from a recorded step.
+    full_history_span: bool = True
+
+
+@dataclass
+class SampleArrays:
+    """Column arrays of many samples, ready for :func:`ust_bench.data.shards.to_table`."""
+
+    recording: list[str] = field(default_factory=list)
+    track_id: list[np.ndarray] = field(default_factory=list)
+    frame: list[np.ndarray] = field(default_factory=list)
+    agent_type: list[np.ndarray] = field(default_factory=list)
+    raw_type: list[np.ndarray] = field(default_factory=list)
+    origin: list[np.ndarray] = field(default_factory=list)
+    heading: list[np.ndarray] = field(default_factory=list)
+    t0: list[np.ndarray] = field(default_factory=list)
+    num_points: list[np.ndarray] = field(default_factory=list)
+    points: list[np.ndarray] = field(default_factory=list)
+    hist: list[np.ndarray] = field(default_factory=list)
+    hist_mask: list[np.ndarray] = field(default_factory=list)
+    fut: list[np.ndarray] = field(default_factory=list)
+    fut_mask: list[np.ndarray] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return len(self.recording)
+
+    def extend(self, other: SampleArrays) -> None:
+        for name in self.__dataclass_fields__:
+            getattr(self, name).extend(getattr(other, name))
+
+
+def _type_code_lut(spec: DatasetSpec) -> np.ndarray:
+    lut = np.zeros(max(spec.type_map, default=0) + 1, dtype=np.int8)
+    for code, agent_type in spec.type_map.items():
+        lut[code] = int(agent_type)
+    return lut
+
+
+def window_recording(rec: Recording, spec: DatasetSpec, params: WindowParams) -> SampleArrays:
+    """Cut one recording into samples.
+
+    Args:
+        rec: canonical observations; (step, track) pairs must be unique (readers enforce it).
+        spec: dataset facts (history/future lengths, target types, window mode).
+        params: conversion parameters.
+
+    Returns:
+        The samples, in anchor order then track order; each sample's arrays are appended to the lists.
+    """
+    out = SampleArrays()
+    if len(rec) == 0:
+        return out
+    th, tf = spec.hist_steps, spec.fut_steps
+    min_future = spec.min_future if params.min_future is None else params.min_future
+    lut = _type_code_lut(spec)
+
+    # Dense (track, step) grid of one recording; small for every windowed dataset (NGSIM is chunked upstream).
+    tracks, track_idx = np.unique(rec.track, return_inverse=True)
+    s0 = int(rec.step.min())
+    n_steps = int(rec.step.max()) - s0 + 1
+    slot = rec.step - s0
+    n = len(tracks)
+    present = np.zeros((n, n_steps), dtype=bool)  # [N, S]
+    present[track_idx, slot] = True
+    pos = np.zeros((n, n_steps, 2), dtype=np.float64)  # [N, S, 2]
+    pos[track_idx, slot, 0] = rec.x
+    pos[track_idx, slot, 1] = rec.y
+    tim = np.zeros((n, n_steps), dtype=np.float64)  # [N, S]
+    tim[track_idx, slot] = rec.t
+    track_type = np.zeros(n, dtype=np.int16)  # [N] a track's raw type is its most recent one
+    track_type[track_idx] = rec.raw_type
+
+    if params.context_types is None:
+        context_ok = np.ones(n, dtype=bool)
+    else:
+        context_ok = np.isin(track_type, np.asarray(params.context_types))
+    if rec.targets is None:
+        target_ok = np.isin(track_type, np.asarray(sorted(spec.target_types)))
+    else:
+        target_ok = np.isin(tracks, rec.targets)
+
+    if rec.anchors is not None:
+        anchor_slots = np.asarray(rec.anchors, dtype=np.int64) - s0
+        anchor_slots = anchor_slots[(anchor_slots >= 0) & (anchor_slots < n_steps)]
+    elif spec.window == "fixed":
+        anchor_slots = np.array([th - 1], dtype=np.int64)
+    else:
+        first = th - 1 if params.full_history_span else 0
+        anchor_slots = np.arange(first, n_steps, params.stride, dtype=np.int64)
+
+    # Pad the grid so every window slices in range: th-1 missing steps before, tf after.
+    present_p = np.pad(present, ((0, 0), (th - 1, tf)))
+    pos_p = np.pad(pos, ((0, 0), (th - 1, tf), (0, 0)))
+    tim_p = np.pad(tim, ((0, 0), (th - 1, tf)))
+    range2 = params.context_range**2
+
+    for a in anchor_slots.tolist():
+        tgt = np.flatnonzero(present[:, a] & target_ok)
+        if len(tgt) == 0:
+            continue
+        h = slice(a, a + th)  # history slots in padded coordinates (original a-th+1 .. a)
+        f = slice(a + th, a + th + tf)
+        fut_present = present_p[tgt, f]  # [k, Tf]
+        keep = fut_present.sum(axis=1) >= min_future
+        tgt, fut_present = tgt[keep], fut_present[keep]
+        if len(tgt) == 0:
+            continue
+        k = len(tgt)
+        hp = present_p[:, h]  # [N, Th]
+        hpos = pos_p[:, h]  # [N, Th, 2]
+        ht = tim_p[:, h]  # [N, Th]
+        origin = pos[tgt, a]  # [k, 2]
+        t_now = tim[tgt, a]  # [k]
+
+        # Velocity inside the window: backward difference, else forward (never using the future).
+        dpos = np.diff(hpos, axis=1)  # [N, Th-1, 2]
+        dtt = np.diff(ht, axis=1)  # [N, Th-1]
+        pair = hp[:, 1:] & hp[:, :-1]  # [N, Th-1]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            vel_pair = np.where(pair[..., None], dpos / np.where(pair, dtt, 1.0)[..., None], 0.0)  # [N, Th-1, 2]
+        vel = np.zeros_like(hpos)  # [N, Th, 2]
+        has_vel = np.zeros(hp.shape, dtype=bool)  # [N, Th]
+        vel[:, 1:] = vel_pair
+        has_vel[:, 1:] = pair
+        fwd = ~has_vel[:, :-1] & pair  # forward difference where no backward one exists
+        vel[:, :-1][fwd] = vel_pair[fwd]
+        has_vel[:, :-1] |= fwd
+
+        # Neighbour selection: closest history point within range of the target's current position.
+        d2 = ((hpos[None, :, :, :] - origin[:, None, None, :]) ** 2).sum(-1)  # [k, N, Th]
+        d2 = np.where(hp[None], d2, np.inf)
+        near = d2.min(axis=2) <= range2  # [k, N]
+        near &= context_ok[None, :]
+        near[np.arange(k), tgt] = True  # the target is always in its own point set
+        sel = near[:, :, None] & hp[None]  # [k, N, Th]
+        si, ni, ti = np.nonzero(sel)  # points, ordered by sample, track, time
+
+        # Heading of each target frame.
+        if params.align_heading:
+            tgt_hp = hp[tgt]  # [k, Th]
+            first = np.argmax(tgt_hp, axis=1)  # earliest observed history slot
+            disp = origin - hpos[tgt, first]  # [k, 2]
+            moved = np.hypot(disp[:, 0], disp[:, 1]) >= params.min_heading_disp
+            heading = np.where(moved, np.arctan2(disp[:, 1], disp[:, 0]), 0.0)  # [k]
+        else:
+            heading = np.zeros(k)
+        cos, sin = np.cos(heading), np.sin(heading)
+
+        def to_frame(xy: np.ndarray, sample: np.ndarray) -> np.ndarray:
+            rel = xy - origin[sample]
+            c, s = cos[sample], sin[sample]
+            return np.stack([c * rel[..., 0] + s * rel[..., 1], -s * rel[..., 0] + c * rel[..., 1]], axis=-1)
+
+        def rot(v: np.ndarray, sample: np.ndarray) -> np.ndarray:
+            c, s = cos[sample], sin[sample]
+            return np.stack([c * v[..., 0] + s * v[..., 1], -s * v[..., 0] + c * v[..., 1]], axis=-1)
+
+        pts = np.empty((len(si), NUM_POINT_FIELDS), dtype=np.float32)  # [P, F]
+        pts[:, 0:2] = to_frame(hpos[ni, ti], si)
+        pts[:, 2:4] = rot(vel[ni, ti], si)
+        pts[:, 4] = ht[ni, ti] - t_now[si]
+        pts[:, 5] = lut[np.clip(track_type[ni], 0, len(lut) - 1)]
+        pts[:, 6] = ni == tgt[si]
+        pts[:, 7] = has_vel[ni, ti]
+        counts = np.bincount(si, minlength=k)
+
+        samples = np.arange(k)
+        th_xy = to_frame(hpos[tgt], np.repeat(samples, th).reshape(k, th))  # [k, Th, 2]
+        hm = hp[tgt]  # [k, Th]
+        th_xy[~hm] = 0.0
+        fut_xy = to_frame(pos_p[tgt, f], np.repeat(samples, tf).reshape(k, tf))  # [k, Tf, 2]
+        fut_xy[~fut_present] = 0.0
+
+        out.recording.extend([rec.name] * k)
+        out.track_id.append(tracks[tgt].astype(np.int64))
+        out.frame.append(np.full(k, a + s0, dtype=np.int64))
+        out.raw_type.append(track_type[tgt].astype(np.int16))
+        out.agent_type.append(lut[np.clip(track_type[tgt], 0, len(lut) - 1)].astype(np.int8))
+        out.origin.append(origin)
+        out.heading.append(heading.astype(np.float32))
+        out.t0.append(t_now)
+        out.num_points.append(counts.astype(np.int32))
+        out.points.append(pts)
+        out.hist.append(th_xy.astype(np.float32))
+        out.hist_mask.append(hm)
+        out.fut.append(fut_xy.astype(np.float32))
+        out.fut_mask.append(fut_present)
+    return out

@@ -1,0 +1,48 @@
+"""Shared fixtures: the real data root (fail, not skip, under CI) and an isolated working home."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+from ust_bench.paths import real_data_root
+
+IN_CI = os.environ.get("CI", "").lower() == "true"
+
+
+def require_data(*parts: str) -> Path:
+    """Path under the real data root; skips locally and FAILS under CI=true when it is missing."""
+    path = real_data_root().joinpath(*parts)
+    if not path.exists():
+        msg = f"real data missing: {path} (set UST_BENCH_DATA)"
+        if IN_CI:
+            pytest.fail(msg)
+        pytest.skip(msg)
+    return path
+
+
+@pytest.fixture
+def data_root() -> Path:
+    return require_data()
+
+
+@pytest.fixture
+def apollo_train() -> Path:
+    return require_data("apolloscape", "prediction_train")
+
+
+@pytest.fixture
+def apollo_eval() -> Path:
+    return require_data("apolloscape", "official_test_eval_data")
+
+
+@pytest.fixture(autouse=True)
+def isolated_home(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """Caches, runs and results of every test go to a temporary directory, never into the repository."""
+    home = tmp_path_factory.mktemp("home")
+    monkeypatch.setenv("UST_BENCH_HOME", str(home))
+    for var in ("UST_BENCH_CACHE", "UST_BENCH_RUNS", "UST_BENCH_RESULTS"):
+        monkeypatch.delenv(var, raising=False)
+    return home
