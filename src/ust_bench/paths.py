@@ -32,4 +32,4 @@ def real_data_root() -> Path:
     env = os.environ.get("UST_BENCH_DATA")
     if env:
         return Path(env)
-    return Path(__file__).resolve().parents[3].parent / "shared" / "data"
+    return Path(__file__).resolve().parents[2].parent / "shared" / "data"  # <repo>/src/ust_bench -> ../shared
