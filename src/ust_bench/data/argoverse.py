@@ -1,0 +1,425 @@
+"""Argoverse 1 and 2 motion-forecasting readers (paper section IV-A, Table II; argoverse-api / av2-api formats).
+
+Raw formats only; windowing, shards and splits are generic (``windows.py``):
+
+- **Argoverse 1** (argoverse-api ``ArgoverseForecastingLoader``): one CSV per sequence with header
+  ``TIMESTAMP,TRACK_ID,OBJECT_TYPE,X,Y,CITY_NAME``; city-frame metres; nominally 10 Hz with jittered timestamps.
+  The step index of a row is the rank of its timestamp among the file's sorted unique timestamps (how the official
+  loader groups rows); ``Recording.t`` keeps the real time in seconds relative to the file's first timestamp.
+  The target is the ``AGENT`` track; ``AV`` and ``OTHERS`` are context. There is no class label, so every row has
+  ``raw_type`` 0 (``AgentType.UNKNOWN``) and the spec says ``has_types=False``.
+- **Argoverse 2** (av2-api ``data_schema.py``): one ``scenario_<id>.parquet`` per scenario, one row per observed
+  (track, timestep); ``timestep`` is the step and ``t = timestep * 0.1`` s; the target is the focal track; the
+  ``object_type`` strings become the integer codes of :data:`AV2_OBJECT_TYPES`.
+
+Track ids are strings in both formats. A reader maps them to int64 per file (the index of the id in
+:attr:`SequenceInfo.track_ids`) and returns a :class:`SequenceInfo` beside the :class:`Recording`, so that
+predictions can be written back under the raw ids (``SequenceInfo.seq_id`` is the key of the official
+submission, ``target_id`` the AGENT/focal track's raw id).
+
+A sequence whose target cannot be predicted (no AGENT/focal track, or fewer than ``hist_steps`` observed steps)
+raises :class:`SkipSequence` with its reason, which the converter counts in its manifest. Malformed files raise
+:class:`~ust_bench.errors.InputError` naming the file, the 1-based line (CSV, header = line 1) or row (parquet,
+first data row = row 1) and the field.
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Final
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.csv as pacsv
+import pyarrow.parquet as pq
+
+from ust_bench.data.spec import ARGOVERSE1, ARGOVERSE2, AV1_RAW_TYPE, DatasetSpec
+from ust_bench.data.windows import Recording
+from ust_bench.errors import InputError
+
+# ----------------------------------------------------------------------------------------------------------------
+# Dataset facts
+
+#: AV2 ``object_type`` strings -> raw integer codes (ours; the parquet stores strings). Order of av2-api's
+#: ``ObjectType`` enum: dynamic types first, then static, then unknown.
+AV2_OBJECT_TYPES: Final[dict[str, int]] = {
+    "vehicle": 0,
+    "pedestrian": 1,
+    "motorcyclist": 2,
+    "cyclist": 3,
+    "bus": 4,
+    "static": 5,
+    "background": 6,
+    "construction": 7,
+    "riderless_bicycle": 8,
+    "unknown": 9,
+}
+# ----------------------------------------------------------------------------------------------------------------
+# Errors and side information
+
+
+class SkipSequence(Exception):  # noqa: N818 - it is a control-flow signal, not an error
+    """A well-formed sequence that yields no sample; the converter counts it in its manifest.
+
+    Args:
+        path: the raw file.
+        reason: short machine-friendly reason, e.g. ``"no AGENT track"``.
+    """
+
+    def __init__(self, path: str | Path, reason: str) -> None:
+        self.path = Path(path)
+        self.reason = reason
+        super().__init__(f"{self.path}: skipped: {reason}")
+
+
+@dataclass(frozen=True)
+class SequenceInfo:
+    """What a Recording cannot hold: raw ids and names needed to write predictions back.
+
+    Attributes:
+        seq_id: sequence key of the official submission (AV1: the CSV stem; AV2: the scenario id).
+        city: city name (AV1 ``PIT``/``MIA``; AV2 e.g. ``austin``).
+        track_ids: raw track id strings; the Recording's int64 track id ``k`` is ``track_ids[k]``.
+        target_track: the Recording's int64 id of the AGENT (AV1) / focal (AV2) track.
+        target_id: the raw id string of that track.
+        t_origin: s, absolute time of step 0 (AV1: the first TIMESTAMP; AV2: ``start_timestamp`` in seconds).
+        num_steps: number of distinct steps in the file.
+        has_future: whether the file holds steps after the observed ones (False for test-split input).
+        map_id: AV2 ``map_id`` (None for AV1, whose maps are per city).
+    """
+
+    seq_id: str
+    city: str
+    track_ids: tuple[str, ...]
+    target_track: int
+    target_id: str
+    t_origin: float
+    num_steps: int
+    has_future: bool
+    map_id: int | None = None
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Argoverse 1 CSV
+
+AV1_COLUMNS: Final[tuple[str, ...]] = ("TIMESTAMP", "TRACK_ID", "OBJECT_TYPE", "X", "Y", "CITY_NAME")
+AV1_ROLES: Final[tuple[str, ...]] = ("AGENT", "AV", "OTHERS")
+_AV1_NUMERIC: Final[tuple[str, ...]] = ("TIMESTAMP", "X", "Y")
+_DICT = pa.dictionary(pa.int32(), pa.string())
+_AV1_TYPES: Final = {
+    "TIMESTAMP": pa.float64(),
+    "TRACK_ID": _DICT,
+    "OBJECT_TYPE": _DICT,
+    "X": pa.float64(),
+    "Y": pa.float64(),
+    "CITY_NAME": _DICT,
+}
+# No thread pool: faster for small files (sequence CSVs are ~100 KiB, one default 1 MiB block; a larger file gets
+# several chunks, whose dictionaries ``_codes`` unifies). A bigger block costs its allocation on every file.
+_AV1_READ = pacsv.ReadOptions(use_threads=False)
+_AV1_CONVERT = pacsv.ConvertOptions(
+    column_types=_AV1_TYPES, strings_can_be_null=False, quoted_strings_can_be_null=False
+)
+
+
+def _codes(col: pa.ChunkedArray) -> tuple[np.ndarray, list[str]]:
+    """Dictionary column -> (int32 codes [R], dictionary values)."""
+    if col.num_chunks == 0:
+        return np.zeros(0, dtype=np.int32), []
+    if col.num_chunks > 1:
+        col = col.unify_dictionaries()
+    values = col.chunk(0).dictionary.to_pylist()
+    codes = np.concatenate([np.asarray(c.indices, dtype=np.int32) for c in col.chunks])
+    return codes, values
+
+
+def _locate_csv_error(path: Path, message: str) -> InputError:
+    """Slow path after pyarrow rejected a file: find the first bad line/field with the csv module."""
+    with path.open(newline="", encoding="utf-8", errors="replace") as fh:
+        reader = csv.reader(fh)
+        header = next(reader, [])
+        index = {name: j for j, name in enumerate(header)}
+        for lineno, row in enumerate(reader, start=2):
+            if len(row) != len(header):
+                return InputError(path, lineno, None, f"expected {len(header)} fields, got {len(row)}")
+            for name in AV1_COLUMNS:
+                value = row[index[name]]
+                if value == "":
+                    return InputError(path, lineno, name, "empty value")
+                if name in _AV1_NUMERIC:
+                    try:
+                        float(value)
+                    except ValueError:
+                        return InputError(path, lineno, name, f"not a number: {value!r}")
+    return InputError(path, None, None, f"cannot parse CSV: {message}")
+
+
+def _check_finite(path: Path, name: str, values: np.ndarray, line0: int) -> None:
+    bad = ~np.isfinite(values)
+    if bad.any():
+        r = int(np.argmax(bad))
+        raise InputError(path, r + line0, name, f"not a finite number: {float(values[r])}")
+
+
+def read_av1_csv(path: str | Path, spec: DatasetSpec = ARGOVERSE1) -> tuple[Recording, SequenceInfo]:
+    """Read one Argoverse 1 forecasting CSV.
+
+    Args:
+        path: ``<seq_id>.csv`` with header ``TIMESTAMP,TRACK_ID,OBJECT_TYPE,X,Y,CITY_NAME``.
+        spec: the dataset facts (``hist_steps`` is the number of observed steps the AGENT needs).
+
+    Returns:
+        The Recording (steps 0.., ``t`` in s from the first timestamp, x/y in city metres, ``raw_type`` 0,
+        ``targets`` = [AGENT], ``anchors`` = [hist_steps - 1]) and its :class:`SequenceInfo`. A test-split file
+        (only the observed steps) is accepted; then ``has_future`` is False.
+
+    Raises:
+        InputError: missing column, empty file, non-numeric/NaN/inf value, unknown OBJECT_TYPE, several cities,
+            duplicate (TIMESTAMP, TRACK_ID) rows, or several tracks labelled AGENT.
+        SkipSequence: no AGENT track, or an AGENT observed at fewer than ``hist_steps`` of the first
+            ``hist_steps`` timestamps.
+    """
+    path = Path(path)
+    try:
+        if path.stat().st_size == 0:
+            raise InputError(path, None, None, "empty file")
+        table = pacsv.read_csv(path, read_options=_AV1_READ, convert_options=_AV1_CONVERT)
+    except FileNotFoundError:
+        raise InputError(path, None, None, "no such file") from None
+    except pa.ArrowInvalid as exc:
+        header = path.open(encoding="utf-8", errors="replace").readline().strip().split(",")
+        missing = [c for c in AV1_COLUMNS if c not in header]
+        if missing:
+            raise InputError(path, 1, missing[0], f"missing column; header is {','.join(header)}") from None
+        raise _locate_csv_error(path, str(exc)) from None
+    missing = [c for c in AV1_COLUMNS if c not in table.column_names]
+    if missing:
+        raise InputError(path, 1, missing[0], f"missing column; header is {','.join(table.column_names)}")
+    n = table.num_rows
+    if n == 0:
+        raise InputError(path, None, None, "no data rows")
+    line0 = 2  # data row r (0-based) is on line r + 2: the header is line 1
+
+    ts = table.column("TIMESTAMP").to_numpy()  # [R] float64 s, absolute
+    x = table.column("X").to_numpy()  # [R] m
+    y = table.column("Y").to_numpy()  # [R] m
+    for name, values in (("TIMESTAMP", ts), ("X", x), ("Y", y)):
+        if table.column(name).null_count:
+            r = int(np.argmax(np.asarray(table.column(name).is_null())))
+            raise InputError(path, r + line0, name, "missing or NaN value")
+        _check_finite(path, name, values, line0)
+    track, track_ids = _codes(table.column("TRACK_ID"))
+    role, role_names = _codes(table.column("OBJECT_TYPE"))
+    city_codes, cities = _codes(table.column("CITY_NAME"))
+    if "" in track_ids:
+        r = int(np.argmax(track == track_ids.index("")))
+        raise InputError(path, r + line0, "TRACK_ID", "empty value")
+    unknown = [j for j, v in enumerate(role_names) if v not in AV1_ROLES]
+    if unknown:
+        r = int(np.argmax(np.isin(role, unknown)))
+        raise InputError(path, r + line0, "OBJECT_TYPE", f"unknown value {role_names[role[r]]!r}; expected {AV1_ROLES}")
+    if len(cities) != 1:
+        r = int(np.argmax(city_codes != city_codes[0]))
+        raise InputError(path, r + line0, "CITY_NAME", f"several cities in one sequence: {cities}")
+
+    uniq, step = np.unique(ts, return_inverse=True)  # step = rank of the row's timestamp
+    step = step.astype(np.int64)
+    track = track.astype(np.int64)
+    key = step * len(track_ids) + track
+    order = np.argsort(key, kind="stable")
+    dup = np.flatnonzero(key[order][1:] == key[order][:-1])
+    if len(dup):
+        r = int(order[dup[0] + 1])
+        raise InputError(
+            path, r + line0, "TRACK_ID", f"duplicate row for track {track_ids[track[r]]} at this TIMESTAMP"
+        )
+
+    agent_code = role_names.index("AGENT") if "AGENT" in role_names else -1
+    is_agent = role == agent_code
+    if not is_agent.any():
+        raise SkipSequence(path, "no AGENT track")
+    agent_tracks = np.unique(track[is_agent])
+    if len(agent_tracks) > 1:
+        r = int(np.flatnonzero(is_agent & (track != track[np.argmax(is_agent)]))[0])
+        raise InputError(path, r + line0, "OBJECT_TYPE", "rows of several tracks are labelled AGENT")
+    agent = int(agent_tracks[0])
+    th = spec.hist_steps
+    observed = int(np.count_nonzero((track == agent) & (step < th)))
+    if observed < th:
+        raise SkipSequence(path, f"AGENT observed at {observed} of the first {th} steps")
+
+    rec = Recording(
+        name=path.stem,
+        source=path,
+        step=step,
+        t=ts - uniq[0],
+        track=track,
+        raw_type=np.full(n, AV1_RAW_TYPE, dtype=np.int16),
+        x=x,
+        y=y,
+        targets=np.array([agent], dtype=np.int64),
+        anchors=np.array([th - 1], dtype=np.int64),
+    )
+    info = SequenceInfo(
+        seq_id=path.stem,
+        city=cities[0],
+        track_ids=tuple(track_ids),
+        target_track=agent,
+        target_id=track_ids[agent],
+        t_origin=float(uniq[0]),
+        num_steps=len(uniq),
+        has_future=len(uniq) > th,
+    )
+    return rec, info
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Argoverse 2 scenario parquet
+
+#: Columns read, with the Arrow type kind they must have.
+AV2_COLUMNS: Final[dict[str, str]] = {
+    "track_id": "string",
+    "object_type": "string",
+    "object_category": "integer",
+    "timestep": "integer",
+    "position_x": "floating",
+    "position_y": "floating",
+    "focal_track_id": "string",
+    "scenario_id": "string",
+    "city": "string",
+    "start_timestamp": "number",
+}
+_KIND = {
+    "string": pa.types.is_string,
+    "integer": pa.types.is_integer,
+    "floating": pa.types.is_floating,
+    "number": lambda t: pa.types.is_integer(t) or pa.types.is_floating(t),
+}
+_NS = 1e-9  # av2 timestamps are nanoseconds
+
+
+def _first_row(mask: np.ndarray) -> int:
+    return int(np.argmax(mask)) + 1  # 1-based data row
+
+
+def read_av2_scenario(path: str | Path, spec: DatasetSpec = ARGOVERSE2) -> tuple[Recording, SequenceInfo]:
+    """Read one Argoverse 2 ``scenario_<id>.parquet``.
+
+    Args:
+        path: the scenario parquet (columns as in av2-api ``data_schema.py``).
+        spec: the dataset facts (``dt`` and ``hist_steps``).
+
+    Returns:
+        The Recording (``step = timestep``, ``t = timestep * dt`` s, x/y in map metres, ``raw_type`` codes of
+        :data:`AV2_OBJECT_TYPES`, ``targets`` = [focal], ``anchors`` = [hist_steps - 1]) and its
+        :class:`SequenceInfo` (``t_origin`` is ``start_timestamp`` in seconds).
+
+    Raises:
+        InputError: unreadable file, missing column or wrong column type, empty table, null/NaN value, unknown
+            object_type, several scenarios in one file, or a duplicate (timestep, track_id) row.
+        SkipSequence: the focal track has no rows, or fewer than ``hist_steps`` observed steps.
+    """
+    path = Path(path)
+    try:
+        schema = pq.read_schema(path)
+        names = schema.names
+        missing = [c for c in AV2_COLUMNS if c not in names]
+        if missing:
+            raise InputError(path, None, missing[0], "missing column")
+        for name, kind in AV2_COLUMNS.items():
+            if not _KIND[kind](schema.field(name).type):
+                raise InputError(path, None, name, f"expected a {kind} column, got {schema.field(name).type}")
+        extra = ["map_id"] if "map_id" in names else []
+        table = pq.read_table(path, columns=list(AV2_COLUMNS) + extra)
+    except FileNotFoundError:
+        raise InputError(path, None, None, "no such file") from None
+    except (pa.ArrowInvalid, OSError) as exc:
+        raise InputError(path, None, None, f"not a readable parquet file: {exc}") from None
+    n = table.num_rows
+    if n == 0:
+        raise InputError(path, None, None, "no rows")
+    for name in AV2_COLUMNS:
+        col = table.column(name)
+        if col.null_count:
+            raise InputError(path, _first_row(np.asarray(col.is_null())), name, "null value")
+    x = table.column("position_x").to_numpy().astype(np.float64)  # [R] m
+    y = table.column("position_y").to_numpy().astype(np.float64)  # [R] m
+    for name, values in (("position_x", x), ("position_y", y)):
+        if not np.isfinite(values).all():
+            raise InputError(path, _first_row(~np.isfinite(values)), name, "not a finite number")
+    step = table.column("timestep").to_numpy().astype(np.int64)  # [R]
+    if (step < 0).any():
+        raise InputError(path, _first_row(step < 0), "timestep", "negative timestep")
+    for name in ("scenario_id", "focal_track_id", "city"):
+        col = table.column(name)
+        if pc.count_distinct(col).as_py() != 1:
+            first = col[0]
+            raise InputError(path, _first_row(~np.asarray(pc.equal(col, first))), name, "differs between rows")
+
+    track, track_ids = _codes(pc.dictionary_encode(table.column("track_id")))
+    type_codes, type_names = _codes(pc.dictionary_encode(table.column("object_type")))
+    lut = np.empty(len(type_names), dtype=np.int16)
+    for j, v in enumerate(type_names):
+        if v not in AV2_OBJECT_TYPES:
+            raise InputError(path, _first_row(type_codes == j), "object_type", f"unknown value {v!r}")
+        lut[j] = AV2_OBJECT_TYPES[v]
+    track = track.astype(np.int64)
+    key = step * len(track_ids) + track
+    order = np.argsort(key, kind="stable")
+    dup = np.flatnonzero(key[order][1:] == key[order][:-1])
+    if len(dup):
+        r = int(order[dup[0] + 1])
+        raise InputError(path, r + 1, "track_id", f"duplicate row for track {track_ids[track[r]]} at this timestep")
+
+    focal_id = table.column("focal_track_id")[0].as_py()
+    if focal_id not in track_ids:
+        raise SkipSequence(path, f"focal track {focal_id} has no rows")
+    focal = track_ids.index(focal_id)
+    th = spec.hist_steps
+    observed = int(np.count_nonzero((track == focal) & (step < th)))
+    if observed < th:
+        raise SkipSequence(path, f"focal track observed at {observed} of the first {th} steps")
+    start = table.column("start_timestamp")[0].as_py()
+    uniq_steps = np.unique(step)
+    rec = Recording(
+        name=str(table.column("scenario_id")[0].as_py()),
+        source=path,
+        step=step,
+        t=step * spec.dt,
+        track=track,
+        raw_type=lut[type_codes],
+        x=x,
+        y=y,
+        targets=np.array([focal], dtype=np.int64),
+        anchors=np.array([th - 1], dtype=np.int64),
+    )
+    map_id = table.column("map_id")[0].as_py() if "map_id" in table.column_names else None
+    info = SequenceInfo(
+        seq_id=rec.name,
+        city=str(table.column("city")[0].as_py()),
+        track_ids=tuple(track_ids),
+        target_track=focal,
+        target_id=focal_id,
+        t_origin=float(start) * _NS,
+        num_steps=len(uniq_steps),
+        has_future=bool(uniq_steps.max() >= th),
+        map_id=None if map_id is None else int(map_id),
+    )
+    return rec, info
+
+
+def av2_map_path(scenario_path: str | Path) -> Path:
+    """The ``log_map_archive_<id>.json`` beside a ``scenario_<id>.parquet`` (av2 directory layout).
+
+    Args:
+        scenario_path: path of the scenario parquet.
+
+    Returns:
+        The map path (it may not exist).
+    """
+    p = Path(scenario_path)
+    sid = p.stem.removeprefix("scenario_")
+    return p.with_name(f"log_map_archive_{sid}.json")
