@@ -10,6 +10,7 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
@@ -20,7 +21,7 @@ from ust_bench.errors import InputError
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="UST trajectory-prediction benchmark.")
 console = Console(stderr=True)
-out = Console()
+out = Console() if sys.stdout.isatty() else Console(width=180)  # pipes and logs get whole tables
 
 DatasetName = enum.Enum("DatasetName", {k: k for k in DATAMODULES}, type=str)  # built from the registry
 
@@ -30,8 +31,25 @@ def root() -> None:
     """UST trajectory-prediction benchmark: prepare, train, eval, predict, score, table, plot, demo."""
 
 
+def dumps(obj: object) -> str:
+    """Strict JSON: NaN (an empty metric class) becomes null."""
+    import json
+    import math
+
+    def clean(v: object) -> object:
+        if isinstance(v, float) and not math.isfinite(v):
+            return None
+        if isinstance(v, dict):
+            return {k: clean(x) for k, x in v.items()}
+        if isinstance(v, list):
+            return [clean(x) for x in v]
+        return v
+
+    return json.dumps(clean(obj), allow_nan=False)
+
+
 def fail(message: str, code: int = 2) -> None:
-    console.print(f"[bold red]error:[/] {message}")
+    console.print(f"[bold red]error:[/] {escape(message)}")  # escape: "[field]" is not rich markup
     raise typer.Exit(code)
 
 
@@ -81,8 +99,6 @@ def make_datamodule(
 
 def prepare_with_progress(dm) -> tuple[Path, dict, bool, float]:
     """Run ``prepare_data`` with a progress bar; returns (dir, manifest, reused, seconds)."""
-    from ust_bench.data.shards import prepare
-
     t0 = time.perf_counter()
     splits = dm.splits()
     n_files = sum(len(v) for v in splits.values())
@@ -92,7 +108,7 @@ def prepare_with_progress(dm) -> tuple[Path, dict, bool, float]:
         def tick(path: Path) -> None:
             bar.update(task, advance=1, file=path.name)
 
-        directory, manifest, reused = prepare(dm.spec, dm.reader.read, splits, dm.cache_root, dm.params, progress=tick)
+        directory, manifest, reused = dm.run_prepare(splits, progress=tick)
         if reused:
             bar.update(task, completed=n_files, file="(cached)")
     return directory, manifest, reused, time.perf_counter() - t0
@@ -141,11 +157,387 @@ def render_manifest(manifest: dict, directory: Path, reused: bool, seconds: floa
     )
 
 
+# ---------------------------------------------------------------------------------------------------------------
+# train / eval / predict
+# ---------------------------------------------------------------------------------------------------------------
+from ust_bench.metrics import METRICS  # noqa: E402
+from ust_bench.models.baselines import BASELINES  # noqa: E402
+from ust_bench.models.decoders import DECODERS  # noqa: E402
+from ust_bench.models.forecaster import NETWORKS  # noqa: E402
+
+DecoderName = enum.Enum("DecoderName", {k: k for k in DECODERS}, type=str)
+NetworkName = enum.Enum("NetworkName", {k: k for k in NETWORKS}, type=str)
+BaselineName = enum.Enum("BaselineName", {k: k for k in BASELINES if not BASELINES[k].trainable}, type=str)
+MetricName = enum.Enum("MetricName", {k: k for k in METRICS}, type=str)
+
+RawOpt = Annotated[list[Path] | None, typer.Option("--raw", help="raw directory or files (repeatable)")]
+DataOpt = Annotated[Path | None, typer.Option("--data", help="a prepared dataset directory")]
+
+
+def type_weights_arg(value: str, manifest: dict) -> str:
+    """``none``, ``wsade`` (leaderboard class weight / class frequency) or six comma-separated numbers."""
+    from ust_bench.data.spec import METRIC_CLASSES, AgentType
+
+    if value in ("", "none"):
+        return ""
+    if value != "wsade":
+        return value
+    per_type = manifest["splits"]["train"]["per_type"]
+    weights = [0.0] * len(AgentType)
+    total = sum(per_type.values())
+    for _, (types, w) in METRIC_CLASSES.items():
+        n = sum(per_type[AgentType(t).name.lower()] for t in types)
+        for t in types:
+            weights[int(t)] = w * total / max(n, 1)
+    mean = sum(weights[int(t)] * per_type[AgentType(int(t)).name.lower()] for t in AgentType) / max(total, 1)
+    return ",".join(f"{w / mean:.4f}" for w in weights)
+
+
+@app.command("train")
+def train_cmd(
+    dataset: Annotated[DatasetName, typer.Argument()],
+    raw: RawOpt = None,
+    data: DataOpt = None,
+    decoder: Annotated[DecoderName, typer.Option(help="UST decoder")] = "lstm",
+    network: Annotated[NetworkName, typer.Option(help="ust, or a trainable baseline")] = "ust",
+    epochs: Annotated[int, typer.Option(help="epochs (paper: 50)")] = 50,
+    batch_size: Annotated[int, typer.Option(help="batch size (paper: 128)")] = 128,
+    lr: Annotated[float, typer.Option(help="Adam learning rate (paper: 3e-4)")] = 3e-4,
+    seed: Annotated[int, typer.Option()] = 0,
+    out: Annotated[Path | None, typer.Option("--out", help="run directory")] = None,
+    resume: Annotated[bool, typer.Option(help="continue the run in --out from its last checkpoint")] = False,
+    devices: Annotated[str, typer.Option(help="Lightning devices")] = "1",
+    num_nodes: Annotated[int, typer.Option(help="Lightning num_nodes")] = 1,
+    strategy: Annotated[str, typer.Option(help="Lightning strategy (auto, ddp, ...)")] = "auto",
+    context_range: Annotated[float | None, typer.Option(help="neighbour range (m)")] = None,
+    align_heading: Annotated[bool, typer.Option(help="heading-aligned target frame")] = False,
+    augment_rotation: Annotated[bool, typer.Option(help="random-rotation augmentation")] = True,
+    target_branch: Annotated[bool, typer.Option(help="pool the target's own points separately too")] = True,
+    context_dropout: Annotated[float, typer.Option(help="dropout on the pooled context")] = 0.0,
+    type_weights: Annotated[str, typer.Option(help="loss weights: none | wsade | six numbers")] = "none",
+    schedule: Annotated[str, typer.Option(help="constant (paper) | cosine")] = "constant",
+    limit_train_batches: Annotated[int | None, typer.Option(help="batches per epoch (quick runs)")] = None,
+    progress: Annotated[bool, typer.Option(help="show a progress bar")] = True,
+) -> None:
+    """Train UST (or the LSTM baseline) and print the checkpoint path."""
+    from ust_bench.runner import train
+
+    if (raw is None) == (data is None):
+        fail("give exactly one of --raw or --data")
+    try:
+        dm = make_datamodule(
+            dataset.value,
+            raw,
+            data,
+            context_range=context_range,
+            align_heading=align_heading,
+            batch_size=batch_size,
+            augment_rotation=augment_rotation,
+            seed=seed,
+        )
+        if raw is not None:
+            prepare_with_progress(dm)
+        dm.setup()
+        run_dir = out or paths.runs_root() / f"{dataset.value}-{network.value}-{decoder.value}-s{seed}"
+        model_kw = {
+            "network": network.value,
+            "decoder": decoder.value,
+            "lr": lr,
+            "target_branch": target_branch,
+            "context_dropout": context_dropout,
+            "type_weights": type_weights_arg(type_weights, dm.manifest),
+            "schedule": schedule,
+            "context_range": dm.params.context_range,
+            "align_heading": dm.params.align_heading,
+        }
+        dev: int | str = int(devices) if devices.isdigit() else devices
+        result = train(
+            dm,
+            run_dir,
+            epochs=epochs,
+            seed=seed,
+            resume=resume,
+            devices=dev,
+            num_nodes=num_nodes,
+            strategy=strategy,
+            progress=progress,
+            limit_train_batches=limit_train_batches,
+            model_kw=model_kw,
+        )
+    except (InputError, FileNotFoundError, FileExistsError, ValueError) as e:
+        fail(str(e))
+    score = "n/a" if result.best_score is None else f"{result.best_score:.4f}"
+    console.print(f"trained in {result.seconds:.1f} s; best val/{dm.spec.primary_metric} {score}")
+    out.print(str(result.best))
+
+
+def _data_label(raw: list[Path] | None, data: Path | None) -> str:
+    if raw:
+        return ", ".join(str(p) for p in raw)
+    return str(data)
+
+
+@app.command("eval")
+def eval_cmd(
+    dataset: Annotated[DatasetName, typer.Argument()],
+    checkpoint: Annotated[Path | None, typer.Option(help="a trained checkpoint")] = None,
+    baseline: Annotated[BaselineName | None, typer.Option(help="a parameter-free baseline")] = None,
+    raw: RawOpt = None,
+    data: DataOpt = None,
+    split: Annotated[str, typer.Option(help="train | val | test | all")] = "val",
+    metric: Annotated[list[MetricName] | None, typer.Option("--metric", help="metrics (repeatable)")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="print one JSON object")] = False,
+    batch_size: Annotated[int, typer.Option()] = 256,
+    record: Annotated[bool, typer.Option(help="append a record under results/")] = True,
+) -> None:
+    """Evaluate a checkpoint or a baseline on a split; prints a table (or JSON) and records the result."""
+
+    from ust_bench.results import append_record
+    from ust_bench.runner import evaluate, load_predictor
+
+    if (checkpoint is None) == (baseline is None):
+        fail("give exactly one of --checkpoint or --baseline")
+    if (raw is None) == (data is None):
+        fail("give exactly one of --raw or --data")
+    try:
+        spec = DATAMODULES[dataset.value].spec
+        model, name, info = load_predictor(
+            checkpoint, baseline.value if baseline else None, spec.hist_steps, spec.fut_steps
+        )
+        hp = info.get("hparams", {})
+        dm = make_datamodule(
+            dataset.value,
+            raw,
+            data,
+            context_range=hp.get("context_range") or None,
+            align_heading=bool(hp.get("align_heading", False)),
+        )
+        if raw is not None:
+            if as_json:
+                dm.prepare_data()
+            else:
+                prepare_with_progress(dm)
+        dm.setup()
+        names = [m.value for m in metric] if metric else list(spec.metrics)
+        values, count = evaluate(model, dm.loader(split, batch_size=batch_size), names)
+    except (InputError, FileNotFoundError, KeyError, ValueError) as e:
+        fail(str(e))
+    result = _shape_metrics(values)
+    if record:
+        append_record(
+            {
+                "dataset": dataset.value,
+                "model": name,
+                "split": split,
+                "data": _data_label(raw, data),
+                "data_label": _short_label(raw, data),
+                "metrics": values,
+                "count": count,
+                **info,
+            }
+        )
+    if as_json:
+        print(dumps(result | {"count": count}))
+        return
+    t = Table(title=f"{name} on {dataset.value} {split} ({count:,} samples)")
+    t.add_column("metric")
+    t.add_column("value", justify="right")
+    for k, v in values.items():
+        t.add_row(k, ", ".join(f"{x:.3f}" for x in v) if isinstance(v, list) else f"{v:.4f}")
+    out.print(t)
+
+
+def _short_label(raw: list[Path] | None, data: Path | None) -> str:
+    if raw:
+        p = raw[0]
+        return (p.parent.name + "/" + p.name) if len(raw) == 1 else f"{len(raw)} files"
+    return data.name if data else "?"
+
+
+def _shape_metrics(values: dict) -> dict:
+    """Lower-case keys; per-class ADE/FDE grouped as in ``score --json``."""
+    shaped: dict = {}
+    for k, v in values.items():
+        for prefix in ("ade_", "fde_"):
+            if k.startswith(prefix):
+                group = shaped.setdefault(prefix[:-1], {})
+                if not isinstance(group, dict):  # plain "ade" was asked for too
+                    group = shaped[prefix[:-1]] = {"all": group}
+                group[k[len(prefix) :]] = v
+                break
+        else:
+            if isinstance(shaped.get(k), dict):
+                shaped[k]["all"] = v
+            else:
+                shaped[k] = v
+    return shaped
+
+
+@app.command("predict")
+def predict_cmd(
+    dataset: Annotated[DatasetName, typer.Argument()],
+    raw: Annotated[list[Path], typer.Option("--raw", help="input file(s), e.g. prediction_test.txt")],
+    out_dir: Annotated[Path, typer.Option("--out", help="output directory")],
+    checkpoint: Annotated[Path | None, typer.Option(help="a trained checkpoint")] = None,
+    baseline: Annotated[BaselineName | None, typer.Option(help="a parameter-free baseline")] = None,
+) -> None:
+    """Write a leaderboard submission for the input sequences."""
+    from ust_bench.runner import load_predictor, predict_submission
+
+    if (checkpoint is None) == (baseline is None):
+        fail("give exactly one of --checkpoint or --baseline")
+    try:
+        spec = DATAMODULES[dataset.value].spec
+        model, name, info = load_predictor(
+            checkpoint, baseline.value if baseline else None, spec.hist_steps, spec.fut_steps
+        )
+        hp = info.get("hparams", {})
+        dm = make_datamodule(
+            dataset.value,
+            raw,
+            None,
+            context_range=hp.get("context_range") or None,
+            align_heading=bool(hp.get("align_heading", False)),
+        )
+        written = predict_submission(dataset.value, model, dm, _raw_arg(raw), out_dir)
+    except (InputError, FileNotFoundError, ValueError) as e:
+        fail(str(e))
+    for p in written:
+        out.print(str(p))
+
+
+ScoreFormat = enum.Enum("ScoreFormat", {"apolloscape": "apolloscape"}, type=str)
+
+
+@app.command("score")
+def score_cmd(
+    fmt: Annotated[ScoreFormat, typer.Argument(metavar="DATASET", help="leaderboard format")],
+    result: Annotated[Path, typer.Option(help="result file (5 columns)")],
+    gt: Annotated[Path, typer.Option(help="ground-truth file (5 columns)")],
+    considered: Annotated[Path, typer.Option(help="considered_objects.txt")],
+    as_json: Annotated[bool, typer.Option("--json", help="print one JSON object")] = False,
+) -> None:
+    """Score leaderboard-format files exactly as the official evaluator does."""
+
+    from ust_bench.scoring import score_apolloscape
+
+    try:
+        scores = score_apolloscape(result, gt, considered)
+    except (InputError, ValueError, FileNotFoundError) as e:
+        fail(str(e))
+    if as_json:
+        print(dumps(scores))
+        return
+    t = Table(title=f"ApolloScape leaderboard metric: {result.name}")
+    for col in ("", "vehicle", "pedestrian", "bicycle", "weighted"):
+        t.add_column(col, justify="right")
+    t.add_row(
+        "ADE", *(f"{scores['ade'][c]:.4f}" for c in ("vehicle", "pedestrian", "bicycle")), f"{scores['wsade']:.4f}"
+    )
+    t.add_row(
+        "FDE", *(f"{scores['fde'][c]:.4f}" for c in ("vehicle", "pedestrian", "bicycle")), f"{scores['wsfde']:.4f}"
+    )
+    out.print(t)
+
+
+@app.command("table")
+def table_cmd(
+    dataset: Annotated[DatasetName | None, typer.Argument(help="one dataset (default: every table with data)")] = None,
+) -> None:
+    """Render the paper's tables: published rows beside our measured ones (from results/)."""
+    from ust_bench.results import read_records
+    from ust_bench.tables import TABLES
+
+    names = [dataset.value] if dataset else list(TABLES)
+    shown = 0
+    for name in names:
+        if name not in TABLES:
+            fail(f"no table for {name!r}; tables: {sorted(TABLES)}")
+        records = read_records(name)
+        if dataset is None and not records:
+            continue
+        out.print(TABLES[name](records))
+        shown += 1
+    if not shown:
+        out.print(f"no results yet under {paths.results_root()}; run `ust-bench eval` first. Published tables:")
+        for name in TABLES:
+            out.print(TABLES[name]([]))
+
+
+@app.command("demo")
+def demo_cmd(
+    workdir: Annotated[Path | None, typer.Option(help="where the synthetic data and run go")] = None,
+    epochs: Annotated[int, typer.Option(help="UST training epochs")] = 6,
+    seed: Annotated[int, typer.Option()] = 0,
+) -> None:
+    """The main job on the embedded synthetic default: synthesise, prepare, train UST, evaluate UST and CV."""
+    import shutil
+
+    from ust_bench.data import synthetic
+    from ust_bench.results import append_record
+    from ust_bench.runner import evaluate, load_predictor, predict_submission, train
+    from ust_bench.scoring import score_apolloscape
+    from ust_bench.tables import apolloscape_table
+
+    t0 = time.perf_counter()
+    work = workdir or paths.home() / "demo"
+    raw_dir, test_dir, run_dir = work / "raw" / "apolloscape", work / "raw" / "apolloscape_test", work / "run"
+    for d in (raw_dir, test_dir, run_dir):
+        shutil.rmtree(d, ignore_errors=True)
+    console.rule("1/5 synthesise ApolloScape-format traffic")
+    files = synthetic.write_apolloscape(raw_dir, seed=seed)
+    test_input, test_gt, test_considered = synthetic.write_apolloscape_test(test_dir, seed=seed + 1)
+    console.print(f"{len(files)} train-format files in {raw_dir}; test input {test_input.name}")
+    console.rule("2/5 prepare point-set shards")
+    dm = make_datamodule("apolloscape", [raw_dir], None, augment_rotation=True, seed=seed, cache=work / "cache")
+    directory, manifest, reused, secs = prepare_with_progress(dm)
+    render_manifest(manifest, directory, reused, secs)
+    dm.setup()
+    console.rule(f"3/5 train UST ({epochs} epochs)")
+    result = train(
+        dm,
+        run_dir,
+        epochs=epochs,
+        seed=seed,
+        model_kw={"target_branch": True, "context_range": dm.params.context_range},
+    )
+    console.rule("4/5 evaluate UST, LSTM-free baselines on the validation files")
+    label = "synthetic demo"
+    records = []
+    for ckpt, base in ((result.best, None), (None, "cv")):
+        model, name, info = load_predictor(ckpt, base, dm.spec.hist_steps, dm.spec.fut_steps)
+        values, count = evaluate(model, dm.loader("val", batch_size=256), list(dm.spec.metrics))
+        rec = {
+            "dataset": "apolloscape",
+            "model": name,
+            "split": "val",
+            "data": str(raw_dir),
+            "data_label": label,
+            "metrics": values,
+            "count": count,
+            **info,
+        }
+        append_record(rec)
+        records.append(rec)
+    console.rule("5/5 leaderboard round trip: predict the synthetic test input, score it like the official evaluator")
+    model, _, _ = load_predictor(result.best, None, dm.spec.hist_steps, dm.spec.fut_steps)
+    sub_dir = work / "submission"
+    res_file, cons_file = predict_submission("apolloscape", model, dm, test_input, sub_dir)
+    scores = score_apolloscape(res_file, test_gt, test_considered)
+    out.print(apolloscape_table(records))
+    ust, cv = (r["metrics"]["wsade"] for r in records)
+    out.print(
+        f"UST WSADE {ust:.3f} vs CV {cv:.3f} on the synthetic validation files (ratio {ust / cv:.2f}); "
+        f"leaderboard-format test submission scored WSADE {scores['wsade']:.3f}, WSFDE {scores['wsfde']:.3f}. "
+        f"Total {time.perf_counter() - t0:.0f} s."
+    )
+
+
 def main() -> None:
     try:
         app()
     except InputError as e:  # pragma: no cover - commands catch their own
-        console.print(f"[bold red]error:[/] {e}")
+        console.print(f"[bold red]error:[/] {escape(str(e))}")
         sys.exit(2)
 
 

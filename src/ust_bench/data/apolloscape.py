@@ -36,7 +36,7 @@ FIELDS: Final[tuple[str, ...]] = (
 )
 #: Column counts accepted: the 10-field train/test format and the 5-field leaderboard format.
 ACCEPTED_COLUMNS: Final[tuple[int, ...]] = (10, 5)
-#: The validation split: files at sorted index i with i % 5 == 2 (docs/datasets.md; 10 of the 53 real files).
+#: The validation split: files at sorted index i with i % 5 == 2 (docs/datasets.md; 11 of the 53 real files).
 VAL_EVERY: Final[int] = 5
 VAL_OFFSET: Final[int] = 2
 
@@ -65,17 +65,21 @@ def parse_file(path: Path) -> np.ndarray:
         raise InputError(path, None, None, "empty file: no observations")
     ncols = numbered[0][1].split().__len__()
     if ncols not in ACCEPTED_COLUMNS:
-        raise InputError(path, numbered[0][0], None, f"expected {' or '.join(map(str, ACCEPTED_COLUMNS))} columns, got {ncols}")
+        raise InputError(
+            path, numbered[0][0], None, f"expected {' or '.join(map(str, ACCEPTED_COLUMNS))} columns, got {ncols}"
+        )
     tokens: list[str] = []
     for lineno, ln in numbered:
         parts = ln.split()
         if len(parts) != ncols:
-            raise InputError(path, lineno, None, f"expected {ncols} columns like line {numbered[0][0]}, got {len(parts)}")
+            raise InputError(
+                path, lineno, None, f"expected {ncols} columns like line {numbered[0][0]}, got {len(parts)}"
+            )
         tokens.extend(parts)
     try:
         values = np.array(tokens, dtype=np.float64).reshape(len(numbered), ncols)
     except ValueError:
-        for row, (lineno, ln) in enumerate(numbered):
+        for lineno, ln in numbered:
             for col, tok in enumerate(ln.split()):
                 try:
                     float(tok)
@@ -96,7 +100,10 @@ def parse_file(path: Path) -> np.ndarray:
     if not known.all():
         row = int(np.argmin(known))
         raise InputError(
-            path, numbered[row][0], "object_type", f"unknown type code {int(typ[row])}; valid: {sorted(APOLLOSCAPE.type_map)}"
+            path,
+            numbered[row][0],
+            "object_type",
+            f"unknown type code {int(typ[row])}; valid: {sorted(APOLLOSCAPE.type_map)}",
         )
     key = frame.astype(np.int64) * (1 << 32) + obj.astype(np.int64)
     order = np.argsort(key, kind="stable")
@@ -145,6 +152,10 @@ def test_sequences(rows: np.ndarray) -> list[np.ndarray]:
 def read_test_file(path: Path) -> list[Recording]:
     """Read ``prediction_test.txt``: every 6 consecutive frames are one sequence, anchored at its last frame.
 
+    Every object of the last frame is a target, type 5 included: the official ``considered_objects.txt`` lists them
+    all (the evaluator then skips type 5), and a submission must give each sequence its 6 frames, which a sequence
+    whose last frame holds only type-5 objects (5 of the 415 real ones) would otherwise lack.
+
     Raises:
         InputError: when the number of frames is not a multiple of 6.
     """
@@ -156,10 +167,12 @@ def read_test_file(path: Path) -> list[Recording]:
     if n_frames % th:
         raise InputError(path, None, "frame_id", f"{n_frames} frames is not a multiple of {th} (one sequence each)")
     width = max(4, int(math.log10(max(len(seqs), 1))) + 1)
-    return [
-        _recording(f"{path.stem}#{i:0{width}d}", path, seq, anchors=np.array([int(seq[-1, 0])]))
-        for i, seq in enumerate(seqs)
-    ]
+    recs = []
+    for i, seq in enumerate(seqs):
+        rec = _recording(f"{path.stem}#{i:0{width}d}", path, seq, anchors=np.array([int(seq[-1, 0])]))
+        rec.targets = np.unique(seq[seq[:, 0] == seq[-1, 0], 1]).astype(np.int64)
+        recs.append(rec)
+    return recs
 
 
 def is_test_file(path: Path) -> bool:

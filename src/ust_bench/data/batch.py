@@ -26,6 +26,10 @@ class Batch:
         sample_id: [B] int64 row of the sample in its split (maps predictions back to raw ids).
         origin: [B, 2] float64 world position of the target-frame origin (m).
         heading: [B] float32 world rotation of the target frame (rad).
+        lanes: [B, L, S, 2] float32 candidate centerlines, target frame, best first (datasets with maps), or None.
+        lane_mask: [B, L] bool, which candidates exist, or None.
+        oracle_lane: [B, S, 2] float32 the training-mode ("most likely") centerline, or None.
+        has_oracle: [B] bool, whether ``oracle_lane`` exists, or None.
     """
 
     points: torch.Tensor
@@ -38,13 +42,17 @@ class Batch:
     sample_id: torch.Tensor
     origin: torch.Tensor
     heading: torch.Tensor
+    lanes: torch.Tensor | None = None
+    lane_mask: torch.Tensor | None = None
+    oracle_lane: torch.Tensor | None = None
+    has_oracle: torch.Tensor | None = None
 
     @property
     def batch_size(self) -> int:
         return int(self.hist.shape[0])
 
     def to(self, device: torch.device | str) -> Batch:
-        return Batch(**{f.name: getattr(self, f.name).to(device) for f in fields(self)})
+        return Batch(**{f.name: _to(getattr(self, f.name), device) for f in fields(self)})
 
     def to_world(self, xy: torch.Tensor) -> torch.Tensor:
         """Map target-frame positions back to world coordinates.
@@ -62,3 +70,7 @@ class Batch:
         wx = c * x - s * y + self.origin[:, 0].view(shape)
         wy = s * x + c * y + self.origin[:, 1].view(shape)
         return torch.stack([wx, wy], dim=-1)
+
+
+def _to(x: torch.Tensor | None, device: torch.device | str) -> torch.Tensor | None:
+    return None if x is None else x.to(device)

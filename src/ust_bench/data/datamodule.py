@@ -22,7 +22,7 @@ from ust_bench import paths
 from ust_bench.data import apolloscape
 from ust_bench.data.dataset import ContiguousShardSampler, PointSetDataset, identity_collate
 from ust_bench.data.shards import MANIFEST, SplitArrays, cache_dir, cache_key, prepare, read_split
-from ust_bench.data.spec import APOLLOSCAPE, DatasetSpec
+from ust_bench.data.spec import APOLLOSCAPE, ARGOVERSE1, ARGOVERSE2, DatasetSpec
 from ust_bench.data.windows import Recording, WindowParams
 
 
@@ -110,16 +110,38 @@ class PointSetDataModule(L.LightningDataModule):
         """The prepared directory: given, or the deterministic cache directory of ``raw`` and ``params``."""
         if self.data_dir is not None:
             return self.data_dir
-        splits = self.splits()
-        files = sorted({p for ps in splits.values() for p in ps})
-        return cache_dir(self.cache_root, self.spec, cache_key(self.spec, self.params, files))
+        return cache_dir(self.cache_root, self.spec, cache_key(self.spec, self.params, self.splits(), self.extra()))
+
+    def extra(self) -> dict[str, Any]:
+        """Further conversion parameters (part of the cache key); datasets with maps add theirs."""
+        return {}
+
+    def lanes_hook(self) -> Callable[[Recording, Any, int], pa.Table] | None:
+        """The map hook of ``shards.prepare`` (None for datasets without maps)."""
+        return None
+
+    def run_prepare(
+        self,
+        splits: dict[str, list[Path]] | None = None,
+        params: WindowParams | None = None,
+        progress: Callable[[Path], None] | None = None,
+    ) -> tuple[Path, dict[str, Any], bool]:
+        """Convert (or find cached) shards; returns (directory, manifest, reused)."""
+        return prepare(
+            self.spec,
+            self.reader.read,
+            self.splits() if splits is None else splits,
+            self.cache_root,
+            params or self.params,
+            progress=progress,
+            extra=self.extra(),
+            lanes=self.lanes_hook(),
+        )
 
     def prepare_data(self, progress: Callable[[Path], None] | None = None) -> None:
         if self.data_dir is not None:
             return
-        _, self.manifest, _ = prepare(
-            self.spec, self.reader.read, self.splits(), self.cache_root, self.params, progress=progress
-        )
+        _, self.manifest, _ = self.run_prepare(progress=progress)
 
     def setup(self, stage: str | None = None) -> None:
         directory = self.resolve_dir()
@@ -190,3 +212,138 @@ class ApolloScapeDataModule(PointSetDataModule):
 
 #: Registry of datasets; the CLI's dataset Enum is built from its keys.
 DATAMODULES: dict[str, type[PointSetDataModule]] = {"apolloscape": ApolloScapeDataModule}
+
+
+def _av_split_files(files: list[Path]) -> dict[str, list[Path]]:
+    """Argoverse: sequences sorted by numeric id (else name); sorted index % 5 == 2 is validation.
+
+    The official train/val/test archives are already separate; this split is for a directory of one archive (such
+    as the 200 sample CSVs here), so a user can train and validate without another download.
+    """
+
+    def key(p: Path) -> tuple[int, str]:
+        return (int(p.stem), p.name) if p.stem.isdigit() else (1 << 62, p.name)
+
+    ordered = sorted(files, key=key)
+    out: dict[str, list[Path]] = {"train": [], "val": []}
+    for i, p in enumerate(ordered):
+        out["val" if len(ordered) > 1 and i % 5 == 2 else "train"].append(p)
+    return out
+
+
+class _ArgoverseBase(PointSetDataModule):
+    """Argoverse datasets: fixed windows, one target per sequence, candidate centerlines from the lane map.
+
+    Args:
+        map_dir: (Argoverse 1) directory of ``pruned_argoverse_<CITY>_<id>_vector_map.xml`` files. Without it no
+            lane table is built and map-based decoders cannot run (the CLI says so and falls back).
+        lane_params: candidate-centerline parameters.
+    """
+
+    def __init__(self, *args: Any, map_dir: Path | str | None = None, lane_params: Any = None, **kw: Any) -> None:
+        from ust_bench.data.lanes import LaneParams
+
+        super().__init__(*args, **kw)
+        self.map_dir = Path(map_dir) if map_dir is not None else None
+        self.lane_params = lane_params or LaneParams()
+
+    def map_path(self, rec: Recording) -> Path | None:
+        raise NotImplementedError
+
+    def has_maps(self) -> bool:
+        raise NotImplementedError
+
+    def extra(self) -> dict[str, Any]:
+        from dataclasses import asdict
+
+        if not self.has_maps():
+            return {"maps": None}
+        return {"maps": str(self.map_dir) if self.map_dir else "beside-scenarios", "lanes": asdict(self.lane_params)}
+
+    def lanes_hook(self) -> Callable[[Recording, Any, int], pa.Table] | None:
+        from ust_bench.data.lanes import lane_provider
+
+        return lane_provider(self.spec, self.lane_params, self.map_path) if self.has_maps() else None
+
+
+def _read_av1(path: Path) -> list[Recording]:
+    from ust_bench.data.argoverse import SkipSequence, read_av1_csv
+    from ust_bench.data.shards import SkipRecording
+
+    try:
+        rec, info = read_av1_csv(path)
+    except SkipSequence as skip:
+        raise SkipRecording(skip.reason) from None
+    rec.map_key = info.city
+    return [rec]
+
+
+def _read_av2(path: Path) -> list[Recording]:
+    from ust_bench.data.argoverse import SkipSequence, av2_map_path, read_av2_scenario
+    from ust_bench.data.shards import SkipRecording
+
+    try:
+        rec, _ = read_av2_scenario(path)
+    except SkipSequence as skip:
+        raise SkipRecording(skip.reason) from None
+    map_file = av2_map_path(path)
+    rec.map_key = str(map_file) if map_file.is_file() else None
+    return [rec]
+
+
+def _discover(pattern: str) -> Callable[[Any], list[Path]]:
+    def discover(raw: Any) -> list[Path]:
+        from ust_bench.errors import InputError
+
+        if isinstance(raw, (list, tuple)):
+            files = [Path(p) for p in raw]
+            for p in files:
+                if not p.is_file():
+                    raise InputError(p, None, None, "no such file")
+            return sorted(files)
+        raw = Path(raw)
+        if raw.is_file():
+            return [raw]
+        if not raw.is_dir():
+            raise InputError(raw, None, None, "no such directory")
+        files = sorted(raw.rglob(pattern))
+        if not files:
+            raise InputError(raw, None, None, f"no {pattern} files in this directory")
+        return files
+
+    return discover
+
+
+class ArgoverseDataModule(_ArgoverseBase):
+    """Argoverse 1 forecasting: 10 Hz, 20 observed + 30 future steps, the AGENT track as target."""
+
+    spec = ARGOVERSE1
+    reader = Reader(_discover("*.csv"), _av_split_files, _read_av1)
+
+    def has_maps(self) -> bool:
+        return self.map_dir is not None
+
+    def map_path(self, rec: Recording) -> Path | None:
+        from ust_bench.data.maps import av1_vector_map_name
+
+        if self.map_dir is None or rec.map_key is None:
+            return None
+        path = self.map_dir / av1_vector_map_name(rec.map_key)
+        return path if path.is_file() else None
+
+
+class Argoverse2DataModule(_ArgoverseBase):
+    """Argoverse 2 motion forecasting: 50 observed + 60 future steps, the focal track as target."""
+
+    spec = ARGOVERSE2
+    reader = Reader(_discover("scenario_*.parquet"), _av_split_files, _read_av2)
+
+    def has_maps(self) -> bool:
+        return True  # every scenario ships its log map beside it
+
+    def map_path(self, rec: Recording) -> Path | None:
+        return Path(rec.map_key) if rec.map_key else None
+
+
+DATAMODULES["argoverse"] = ArgoverseDataModule
+DATAMODULES["argoverse2"] = Argoverse2DataModule

@@ -60,6 +60,13 @@ class PointSetDataset(Dataset):
         point_sample = np.repeat(np.arange(b), counts)  # [P]
         hist, fut = d.hist[idx], d.fut[idx]  # [B, Th, 2], [B, Tf, 2]
         heading = d.heading[idx].copy()  # [B]
+        lane_kw: dict[str, torch.Tensor] = {}
+        lanes = oracle = None
+        if d.lanes is not None:
+            lanes, oracle = d.lanes.lanes[idx], d.lanes.oracle[idx]  # [B, L, S, 2], [B, S, 2]
+            n_lanes = d.lanes.num_lanes[idx]  # [B]
+            lane_kw["lane_mask"] = torch.from_numpy(np.arange(lanes.shape[1])[None, :] < n_lanes[:, None])
+            lane_kw["has_oracle"] = torch.from_numpy(d.lanes.has_oracle[idx])
         if self.augment_rotation:
             theta = self.rng.uniform(-math.pi, math.pi, size=b)  # [B]
             c, s = np.cos(theta).astype(np.float32), np.sin(theta).astype(np.float32)
@@ -71,6 +78,10 @@ class PointSetDataset(Dataset):
                 points[:, fy] = ps * x + pc * y
             hist = _rotate(hist, c, s)
             fut = _rotate(fut, c, s)
+            if lanes is not None:
+                b_, l_, s_, _ = lanes.shape
+                lanes = _rotate(lanes.reshape(b_, l_ * s_, 2), c, s).reshape(b_, l_, s_, 2)
+                oracle = _rotate(oracle, c, s)
             heading = heading - theta.astype(np.float32)  # keeps to_world exact for the rotated frame
         return Batch(
             points=torch.from_numpy(np.ascontiguousarray(points)),
@@ -83,6 +94,9 @@ class PointSetDataset(Dataset):
             sample_id=torch.from_numpy(idx),
             origin=torch.from_numpy(d.origin[idx]),
             heading=torch.from_numpy(heading),
+            lanes=None if lanes is None else torch.from_numpy(np.ascontiguousarray(lanes)),
+            oracle_lane=None if oracle is None else torch.from_numpy(np.ascontiguousarray(oracle)),
+            **lane_kw,
         )
 
 

@@ -13,6 +13,7 @@ no directory that looks prepared, and preparing the same input again is a no-op.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -27,6 +28,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from ust_bench.data.lanes import LANE_TABLE_PREFIX, LaneArrays, read_lane_table
 from ust_bench.data.schema import NUM_POINT_FIELDS, SCHEMA_VERSION, sample_schema
 from ust_bench.data.spec import AgentType, DatasetSpec
 from ust_bench.data.windows import Recording, SampleArrays, WindowParams, window_recording
@@ -34,6 +36,12 @@ from ust_bench.data.windows import Recording, SampleArrays, WindowParams, window
 ROW_GROUP: Final[int] = 2048  # samples per parquet row group: large enough to decode at >10M points/s
 ROWS_PER_FILE: Final[int] = 65536  # samples per part file; bounds the converter's memory
 MANIFEST: Final[str] = "manifest.json"
+#: Float columns do not repeat, so dictionary encoding only costs decode time; lz4 decodes faster than snappy.
+WRITE_OPTIONS: Final[dict[str, Any]] = {
+    "row_group_size": ROW_GROUP,
+    "use_dictionary": ["recording"],
+    "compression": "lz4",
+}
 
 
 class SkipRecording(Exception):  # noqa: N818 - a control-flow signal, not an error
@@ -96,15 +104,18 @@ def source_identity(files: Iterable[Path]) -> list[dict[str, Any]]:
     return out
 
 
-def cache_key(spec: DatasetSpec, params: WindowParams, files: list[Path], extra: dict[str, Any] | None = None) -> str:
-    """A hash of everything a prepared dataset depends on (schema, spec, parameters, source files)."""
+def cache_key(
+    spec: DatasetSpec, params: WindowParams, splits: dict[str, list[Path]], extra: dict[str, Any] | None = None
+) -> str:
+    """A hash of everything a prepared dataset depends on: schema, spec, parameters, and which source file (with
+    its size and mtime) goes to which split."""
     payload = {
         "schema_version": SCHEMA_VERSION,
         "spec": {k: (sorted(v) if isinstance(v, frozenset) else v) for k, v in asdict(spec).items() if k != "type_map"}
         | {"type_map": {str(k): int(v) for k, v in spec.type_map.items()}},
         "params": asdict(params),
         "extra": extra or {},
-        "sources": source_identity(files),
+        "splits": {split: source_identity(sorted(paths)) for split, paths in sorted(splits.items())},
     }
     blob = json.dumps(payload, sort_keys=True, default=str).encode()
     return hashlib.sha256(blob).hexdigest()[:16]
@@ -134,9 +145,12 @@ class _SplitWriter:
     parts: int = 0
     points: int = 0
     per_type: dict[str, int] | None = None
+    lane_tables: list[pa.Table] | None = None
 
-    def add(self, arrays: SampleArrays) -> None:
+    def add(self, arrays: SampleArrays, lanes: pa.Table | None = None) -> None:
         self.pending.extend(arrays)
+        if lanes is not None:
+            self.lane_tables = (self.lane_tables or []) + [lanes]
         if len(self.pending) >= ROWS_PER_FILE:
             self.flush()
 
@@ -145,7 +159,13 @@ class _SplitWriter:
             return
         table = to_table(self.pending, self.spec, first_id=self.written)
         self.root.mkdir(parents=True, exist_ok=True)
-        pq.write_table(table, self.root / f"part-{self.parts:05d}.parquet", row_group_size=ROW_GROUP)
+        pq.write_table(table, self.root / f"part-{self.parts:05d}.parquet", **WRITE_OPTIONS)
+        if self.lane_tables:
+            lanes = pa.concat_tables(self.lane_tables)
+            if lanes.num_rows != table.num_rows:
+                raise RuntimeError(f"lane table has {lanes.num_rows} rows for {table.num_rows} samples")
+            pq.write_table(lanes, self.root / f"{LANE_TABLE_PREFIX}-{self.parts:05d}.parquet", **WRITE_OPTIONS)
+            self.lane_tables = []
         self.parts += 1
         self.written += table.num_rows
         self.points += int(np.sum(table.column("num_points").to_numpy())) if table.num_rows else 0
@@ -166,6 +186,7 @@ def prepare(
     progress: Callable[[Path], None] | None = None,
     extra: dict[str, Any] | None = None,
     force: bool = False,
+    lanes: Callable[[Recording, SampleArrays, int], pa.Table] | None = None,
 ) -> tuple[Path, dict[str, Any], bool]:
     """Convert raw files into shards, once.
 
@@ -178,12 +199,13 @@ def prepare(
         progress: called after each file, for a progress bar.
         extra: further parameters that change the output (part of the cache key).
         force: rebuild even if a complete cache exists.
+        lanes: map hook: (recording, its samples, first sample_id) -> lane table rows (``data/lanes.py``);
+            its parameters must be in ``extra``.
 
     Returns:
         (directory, manifest, reused): ``reused`` is True when a complete cache already existed.
     """
-    files = sorted({p for ps in splits.values() for p in ps})
-    key = cache_key(spec, params, files, extra)
+    key = cache_key(spec, params, splits, extra)
     final = cache_dir(cache_root, spec, key)
     if (final / MANIFEST).is_file() and not force:
         return final, json.loads((final / MANIFEST).read_text()), True
@@ -195,7 +217,7 @@ def prepare(
     split_stats: dict[str, Any] = {}
     try:
         for split, paths in splits.items():
-            writer = _SplitWriter(tmp / split, spec, SampleArrays())
+            writer = _SplitWriter(tmp / split, spec, SampleArrays(), lane_tables=[] if lanes is not None else None)
             for path in paths:
                 ident = source_identity([path])[0]
                 try:
@@ -209,8 +231,9 @@ def prepare(
                 n_samples = 0
                 for rec in recs:
                     arrays = window_recording(rec, spec, params)
+                    first = writer.written + len(writer.pending)
+                    writer.add(arrays, lanes(rec, arrays, first) if lanes is not None else None)
                     n_samples += len(arrays)
-                    writer.add(arrays)
                 sources.append(
                     ident
                     | {
@@ -263,6 +286,8 @@ def prepare(
             os.replace(tmp, final)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
+        with contextlib.suppress(OSError):
+            final.parent.rmdir()  # only if empty: leave nothing behind from a failed first prepare
         raise
     return final, manifest, False
 
@@ -281,6 +306,7 @@ class SplitArrays:
     origin: np.ndarray  # [N, 2] float64
     heading: np.ndarray  # [N] float32
     meta: pa.Table  # sample_id, recording, track_id, frame, raw_type, t0
+    lanes: LaneArrays | None = None  # candidate centerlines, for datasets with maps
 
     def __len__(self) -> int:
         return len(self.agent_type)
@@ -302,6 +328,10 @@ def read_split(directory: Path, spec: DatasetSpec | None = None) -> SplitArrays:
     if not parts:
         raise FileNotFoundError(f"{directory}: no shard part files (was the dataset prepared?)")
     table = pa.concat_tables([pq.read_table(p) for p in parts])
+    lane_parts = sorted(directory.glob(f"{LANE_TABLE_PREFIX}-*.parquet"))
+    lanes = read_lane_table([pq.read_table(p) for p in lane_parts]) if lane_parts else None
+    if lanes is not None and len(lanes.num_lanes) != table.num_rows:
+        raise ValueError(f"{directory}: lane tables have {len(lanes.num_lanes)} rows for {table.num_rows} samples")
     th = table.schema.field("hist_mask").type.list_size
     tf = table.schema.field("fut_mask").type.list_size
     n = table.num_rows
@@ -321,4 +351,5 @@ def read_split(directory: Path, spec: DatasetSpec | None = None) -> SplitArrays:
         origin=np.stack([table.column("origin_x").to_numpy(), table.column("origin_y").to_numpy()], axis=1),
         heading=table.column("heading").to_numpy().astype(np.float32),
         meta=table.select(["sample_id", "recording", "track_id", "frame", "raw_type", "t0"]),
+        lanes=lanes,
     )

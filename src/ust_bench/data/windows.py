@@ -42,6 +42,7 @@ class Recording:
         x, y: [R] float64 metres, world frame.
         targets: track ids that are prediction targets; None means every track of a target type.
         anchors: step ids that end a history window; None means every step (sliding windows).
+        map_key: which map the recording lies on (a city, or a map file), for datasets with maps.
     """
 
     name: str
@@ -54,6 +55,7 @@ class Recording:
     y: np.ndarray
     targets: np.ndarray | None = None
     anchors: np.ndarray | None = None
+    map_key: str | None = None
 
     def __len__(self) -> int:
         return len(self.step)
@@ -106,6 +108,16 @@ def _type_code_lut(spec: DatasetSpec) -> np.ndarray:
     for code, agent_type in spec.type_map.items():
         lut[code] = int(agent_type)
     return lut
+
+
+def _rotate(v: np.ndarray, cos: np.ndarray, sin: np.ndarray) -> np.ndarray:
+    """World vectors [..., 2] into frames rotated by angles with the given cos/sin (broadcast over [...])."""
+    return np.stack([cos * v[..., 0] + sin * v[..., 1], -sin * v[..., 0] + cos * v[..., 1]], axis=-1)
+
+
+def _to_frame(xy: np.ndarray, origin: np.ndarray, cos: np.ndarray, sin: np.ndarray) -> np.ndarray:
+    """World positions [..., 2] into target frames with the given origins [..., 2] and rotations."""
+    return _rotate(xy - origin, cos, sin)
 
 
 def window_recording(rec: Recording, spec: DatasetSpec, params: WindowParams) -> SampleArrays:
@@ -218,29 +230,19 @@ def window_recording(rec: Recording, spec: DatasetSpec, params: WindowParams) ->
             heading = np.zeros(k)
         cos, sin = np.cos(heading), np.sin(heading)
 
-        def to_frame(xy: np.ndarray, sample: np.ndarray) -> np.ndarray:
-            rel = xy - origin[sample]
-            c, s = cos[sample], sin[sample]
-            return np.stack([c * rel[..., 0] + s * rel[..., 1], -s * rel[..., 0] + c * rel[..., 1]], axis=-1)
-
-        def rot(v: np.ndarray, sample: np.ndarray) -> np.ndarray:
-            c, s = cos[sample], sin[sample]
-            return np.stack([c * v[..., 0] + s * v[..., 1], -s * v[..., 0] + c * v[..., 1]], axis=-1)
-
         pts = np.empty((len(si), NUM_POINT_FIELDS), dtype=np.float32)  # [P, F]
-        pts[:, 0:2] = to_frame(hpos[ni, ti], si)
-        pts[:, 2:4] = rot(vel[ni, ti], si)
+        pts[:, 0:2] = _to_frame(hpos[ni, ti], origin[si], cos[si], sin[si])
+        pts[:, 2:4] = _rotate(vel[ni, ti], cos[si], sin[si])
         pts[:, 4] = ht[ni, ti] - t_now[si]
         pts[:, 5] = lut[np.clip(track_type[ni], 0, len(lut) - 1)]
         pts[:, 6] = ni == tgt[si]
         pts[:, 7] = has_vel[ni, ti]
         counts = np.bincount(si, minlength=k)
 
-        samples = np.arange(k)
-        th_xy = to_frame(hpos[tgt], np.repeat(samples, th).reshape(k, th))  # [k, Th, 2]
+        th_xy = _to_frame(hpos[tgt], origin[:, None], cos[:, None], sin[:, None])  # [k, Th, 2]
         hm = hp[tgt]  # [k, Th]
         th_xy[~hm] = 0.0
-        fut_xy = to_frame(pos_p[tgt, f], np.repeat(samples, tf).reshape(k, tf))  # [k, Tf, 2]
+        fut_xy = _to_frame(pos_p[tgt, f], origin[:, None], cos[:, None], sin[:, None])  # [k, Tf, 2]
         fut_xy[~fut_present] = 0.0
 
         out.recording.extend([rec.name] * k)

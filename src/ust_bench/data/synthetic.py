@@ -1,0 +1,1015 @@
+"""The built-in synthetic traffic generator: the embedded default data of ``make demo``.
+
+It simulates an urban street scene and writes it in the ApolloScape trajectory format (dataset-api
+``trajectory_prediction/readme.md``; facts in ``shared/data/apolloscape/SOURCE.md``): 10 space-separated fields
+``frame_id object_id object_type x y z length width height heading``, 2 Hz, world metres. The point of the
+scene is the paper's claim (section I and III): agents interact, so a model that sees the whole spatio-temporal
+context can predict what a constant-velocity extrapolation, or a model of the target's own history, cannot.
+
+The scene (one :class:`RoadNetwork`, simulated by :func:`simulate` at 10 Hz):
+
+- a gently curved two-way street, two vehicle lanes per direction, a bike lane at each road edge and a sidewalk
+  on each side; every lane is an explicit polyline (:attr:`Lane.polyline`), so a lane map can be exported;
+- vehicles (types 1 and 2) follow their lane with the Intelligent Driver Model (Treiber, Hennecke & Helbing
+  2000, free-road term of the "improved" IDM above the desired speed), applied through a first-order driver
+  reaction lag of 0.5-1.1 s. Each vehicle occasionally slows down or brakes to a stop and waits (a random event
+  unseen by others), so a follower's coming deceleration shows in its leader's history, not in its own. There
+  is no overtaking: a fast car that closes on a slow truck or a braking leader has to brake;
+- bicycles and motorcyclists (type 4) follow the bike lanes with their own IDM parameters, slower;
+- pedestrians (type 3) walk the sidewalks and step aside for oncoming ones; some walk to a zebra crossing, wait
+  at the kerb for a gap in the traffic (gap acceptance), and cross; vehicles and bikes yield to a pedestrian on
+  the crossing, and a crossing pedestrian waits at a lane edge for a vehicle that can no longer stop;
+- "others" (type 5): static cones and barriers at the kerb and a few slow carts on the sidewalk.
+
+The writers then sample every 0.5 s, keep what an ego sensor in the middle of the street sees, add measurement
+noise (a few cm), drop single observations at random and occasionally drop whole frames (the frame id jumps),
+as in the real data. Everything is driven by one seed: the same seed gives byte-identical files.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Final
+
+import numpy as np
+
+SIM_DT: Final[float] = 0.1  # s; 10 Hz, the Argoverse rate, so a later Argoverse writer can use every step
+FRAME_DT: Final[float] = 0.5  # s; ApolloScape's 2 Hz (dataset-api readme)
+FRAME_STRIDE: Final[int] = round(FRAME_DT / SIM_DT)
+APOLLO_HIST: Final[int] = 6  # observed frames of one ApolloScape test sequence
+APOLLO_FUT: Final[int] = 6  # predicted frames
+TEST_DROPOUT: Final[float] = 0.03  # observation dropout of the synthetic test input
+
+# Agent kinds of the simulator (how an agent moves), distinct from its ApolloScape type code (what it is).
+KIND_FOLLOWER: Final[int] = 0  # follows a lane with IDM (vehicles, bicycles)
+KIND_WALKER: Final[int] = 1  # moves freely on the sidewalks and crossings (pedestrians, carts)
+KIND_STATIC: Final[int] = 2  # never moves (cones, barriers)
+
+# Walker modes.
+_WALK, _APPROACH, _WAIT, _CROSS, _STAND = range(5)
+
+
+# --------------------------------------------------------------------------------------------------- road network
+@dataclass(frozen=True)
+class Lane:
+    """One lane of the road network.
+
+    Attributes:
+        lane_id: index into :attr:`RoadNetwork.lanes`.
+        kind: "vehicle" or "bike".
+        offset: m, lateral offset of the lane centre from the road centreline (left of increasing station > 0).
+        direction: +1 if traffic moves with increasing station, -1 against it.
+        width: m.
+        polyline: [S, 2] world metres, the lane centre in driving order.
+    """
+
+    lane_id: int
+    kind: str
+    offset: float
+    direction: int
+    width: float
+    polyline: np.ndarray
+
+
+@dataclass(frozen=True)
+class Crosswalk:
+    """A zebra crossing across the whole street.
+
+    Attributes:
+        station: m, centreline station of the crossing's middle.
+        width: m, extent along the street.
+        polygon: [4, 2] world metres, corners in order.
+    """
+
+    station: float
+    width: float
+    polygon: np.ndarray
+
+
+@dataclass(frozen=True)
+class RoadNetwork:
+    """A street in world coordinates: a centreline polyline, lanes offset from it, crossings and sidewalks.
+
+    Positions inside the simulator are (station s along the centreline, lateral offset d, left positive);
+    :meth:`to_world` maps them to world metres. Lane ``u`` coordinates run in the lane's driving direction:
+    ``u = s`` for direction +1 and ``u = length - s`` for -1.
+
+    Attributes:
+        stations: [S] m, centreline sample stations, from 0 to ``length``.
+        centerline: [S, 2] world metres.
+        tangent: [S] rad, unwrapped world heading of the centreline.
+        length: m.
+        lanes: vehicle lanes first, then bike lanes.
+        crosswalks: zebra crossings, by station.
+        kerb_offset: m, |d| of the kerb line where pedestrians wait.
+        sidewalk_offset: m, |d| of the sidewalk walking line.
+        view: (s_min, s_max) m, the stretch the ego sensor observes.
+        ground_z: m, world height of the road surface (ApolloScape's z is absolute).
+    """
+
+    stations: np.ndarray
+    centerline: np.ndarray
+    tangent: np.ndarray
+    length: float
+    lanes: tuple[Lane, ...]
+    crosswalks: tuple[Crosswalk, ...]
+    kerb_offset: float
+    sidewalk_offset: float
+    view: tuple[float, float]
+    ground_z: float
+
+    def to_world(self, s: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Map road coordinates to world coordinates.
+
+        Args:
+            s: [...] m, station along the centreline.
+            d: [...] m, lateral offset, left positive.
+
+        Returns:
+            x, y in world metres and the centreline heading at ``s`` in radians, each shaped like ``s``.
+        """
+        cx = np.interp(s, self.stations, self.centerline[:, 0])
+        cy = np.interp(s, self.stations, self.centerline[:, 1])
+        th = np.interp(s, self.stations, self.tangent)
+        return cx - d * np.sin(th), cy + d * np.cos(th), th
+
+    def lane_u(self, lane: int, s: float) -> float:
+        """Lane coordinate ``u`` (m, along the driving direction) of centreline station ``s``."""
+        return s if self.lanes[lane].direction > 0 else self.length - s
+
+
+def build_road(
+    *,
+    length: float = 220.0,
+    curvature: float = 0.0,
+    origin: tuple[float, float] = (0.0, 0.0),
+    heading: float = 0.0,
+    crosswalk_stations: Sequence[float] = (80.0, 140.0),
+    view_margin: float = 60.0,
+    ground_z: float = 38.5,
+) -> RoadNetwork:
+    """Build the two-way street.
+
+    Layout (lateral offsets from the centreline, metres): vehicle lanes 3.5 m wide at +-1.75 and +-5.25, bike
+    lanes 1.5 m wide at +-7.75, kerb at +-8.5 (pedestrians wait at +-9.0), sidewalk line at +-10.5. Traffic
+    keeps right: the lanes at negative offset run with increasing station.
+
+    Args:
+        length: m, centreline length.
+        curvature: 1/m, constant centreline curvature (0 is straight); keep |curvature| * 11 m small.
+        origin: world metres of station 0.
+        heading: rad, world heading of the centreline at station 0.
+        crosswalk_stations: m, station of each zebra crossing's middle.
+        view_margin: m cut from each end for the ego sensor's view (agents enter and leave out of view).
+        ground_z: m, road surface height.
+
+    Returns:
+        The road network.
+    """
+    if length <= 2 * view_margin:
+        raise ValueError(f"road length {length} m must exceed twice the view margin {view_margin} m")
+    stations = np.linspace(0.0, length, int(math.ceil(length / 0.5)) + 1)  # [S] 0.5 m samples
+    tangent = heading + curvature * stations  # [S]
+    # Exact integral of a constant-curvature arc (a circle), straight line in the limit.
+    if abs(curvature) < 1e-9:
+        cx = origin[0] + stations * math.cos(heading)
+        cy = origin[1] + stations * math.sin(heading)
+    else:
+        cx = origin[0] + (np.sin(tangent) - math.sin(heading)) / curvature
+        cy = origin[1] - (np.cos(tangent) - math.cos(heading)) / curvature
+    centerline = np.stack([cx, cy], axis=1)  # [S, 2]
+    specs = [("vehicle", -1.75, +1, 3.5), ("vehicle", -5.25, +1, 3.5), ("vehicle", 1.75, -1, 3.5)]
+    specs += [("vehicle", 5.25, -1, 3.5), ("bike", -7.75, +1, 1.5), ("bike", 7.75, -1, 1.5)]
+    partial = RoadNetwork(stations, centerline, tangent, length, (), (), 9.0, 10.5, (0.0, length), ground_z)
+    lanes = []
+    for i, (kind, off, direction, width) in enumerate(specs):
+        s = stations if direction > 0 else stations[::-1]
+        x, y, _ = partial.to_world(s, np.full_like(s, off))
+        lanes.append(Lane(i, kind, off, direction, width, np.stack([x, y], axis=1)))
+    crosswalks = []
+    for sc in sorted(crosswalk_stations):
+        if not 0.0 < sc < length:
+            raise ValueError(f"crosswalk station {sc} m lies outside the road [0, {length}] m")
+        cs = np.array([sc - 2.0, sc + 2.0, sc + 2.0, sc - 2.0])
+        cd = np.array([-8.5, -8.5, 8.5, 8.5])
+        x, y, _ = partial.to_world(cs, cd)
+        crosswalks.append(Crosswalk(float(sc), 4.0, np.stack([x, y], axis=1)))
+    return RoadNetwork(
+        stations=stations,
+        centerline=centerline,
+        tangent=tangent,
+        length=length,
+        lanes=tuple(lanes),
+        crosswalks=tuple(crosswalks),
+        kerb_offset=9.0,
+        sidewalk_offset=10.5,
+        view=(view_margin, length - view_margin),
+        ground_z=ground_z,
+    )
+
+
+# --------------------------------------------------------------------------------------------------- scene config
+@dataclass(frozen=True)
+class SceneConfig:
+    """Traffic parameters of one scene. :func:`random_scene_config` draws a varied one per file.
+
+    Attributes:
+        road: the street.
+        vehicle_flow: veh/s entering each vehicle lane (urban arterial: 0.1-0.25).
+        bike_flow: bikes/s entering each bike lane.
+        truck_share: fraction of vehicles that are big (type 2).
+        n_walkers: pedestrians kept on the sidewalks (new ones appear as others leave).
+        cross_prob: probability that a pedestrian heading for a crossing crosses.
+        n_static: cones/barriers (type 5) at the kerb.
+        n_carts: slow moving "others" (type 5) on the sidewalks.
+        event_rate: 1/s per vehicle; rate of random slow-downs and stops (the unobservable leader behaviour).
+        stop_share: fraction of events that are a brake-to-stop (the rest are slow-downs).
+        stop_decel: m/s^2, range of the deceleration a brake-to-stop event aims for.
+        speed_scale: multiplies every desired speed (street speed limit).
+    """
+
+    road: RoadNetwork
+    vehicle_flow: float = 0.18
+    bike_flow: float = 0.05
+    truck_share: float = 0.15
+    n_walkers: int = 10
+    cross_prob: float = 0.8
+    n_static: int = 4
+    n_carts: int = 1
+    event_rate: float = 1.0 / 18.0
+    stop_share: float = 0.45
+    stop_decel: tuple[float, float] = (1.5, 3.0)
+    speed_scale: float = 1.0
+
+
+def random_scene_config(rng: np.random.Generator) -> SceneConfig:
+    """Draw a scene: street shape, pose in the world, crossings and traffic density.
+
+    Args:
+        rng: the random generator (consumed).
+
+    Returns:
+        A scene configuration; densities vary so files range from quiet to busy.
+    """
+    length = 220.0
+    c1 = float(rng.uniform(65.0, 90.0))
+    c2 = float(rng.uniform(130.0, 155.0))
+    road = build_road(
+        length=length,
+        curvature=float(rng.uniform(-1.0, 1.0) / 1200.0),
+        origin=(float(rng.uniform(0.0, 600.0)), float(rng.uniform(0.0, 600.0))),
+        heading=float(rng.uniform(-math.pi, math.pi)),
+        crosswalk_stations=(c1, c2),
+        ground_z=float(rng.uniform(37.5, 39.5)),
+    )
+    return SceneConfig(
+        road=road,
+        vehicle_flow=float(rng.uniform(0.12, 0.24)),
+        bike_flow=float(rng.uniform(0.02, 0.07)),
+        truck_share=float(rng.uniform(0.08, 0.25)),
+        n_walkers=int(rng.integers(4, 11)),
+        cross_prob=float(rng.uniform(0.6, 0.95)),
+        n_static=int(rng.integers(2, 7)),
+        n_carts=int(rng.integers(0, 3)),
+        event_rate=float(rng.uniform(1.0 / 120.0, 1.0 / 60.0)),
+        stop_share=float(rng.uniform(0.4, 0.7)),
+        speed_scale=float(rng.uniform(0.85, 1.1)),
+    )
+
+
+# --------------------------------------------------------------------------------------------------- scene output
+@dataclass
+class SceneTracks:
+    """Per-agent time series of one simulated scene, every simulator step (10 Hz), noise free.
+
+    Agent ``i`` is row ``i``; an agent exists on the columns where ``present[i]`` is true (values elsewhere NaN).
+
+    Attributes:
+        road: the street the scene was simulated on.
+        dt: s between columns.
+        agent_type: [N] ApolloScape type code 1..5.
+        kind: [N] simulator kind (KIND_FOLLOWER, KIND_WALKER, KIND_STATIC).
+        lane: [N] lane index of a follower, -1 otherwise.
+        size: [N, 3] m, box length, width, height.
+        present: [N, T] bool.
+        x, y: [N, T] world metres of the box centre.
+        heading: [N, T] rad, world yaw of the box.
+        station: [N, T] m, centreline station.
+        offset: [N, T] m, lateral offset from the centreline.
+        speed: [N, T] m/s.
+    """
+
+    road: RoadNetwork
+    dt: float
+    agent_type: np.ndarray
+    kind: np.ndarray
+    lane: np.ndarray
+    size: np.ndarray
+    present: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    heading: np.ndarray
+    station: np.ndarray
+    offset: np.ndarray
+    speed: np.ndarray
+
+    @property
+    def num_agents(self) -> int:
+        return len(self.agent_type)
+
+    @property
+    def num_steps(self) -> int:
+        return self.present.shape[1]
+
+    def in_view(self) -> np.ndarray:
+        """[N, T] bool: present and inside the ego sensor's stretch of street."""
+        lo, hi = self.road.view
+        with np.errstate(invalid="ignore"):
+            return self.present & (self.station >= lo) & (self.station <= hi)
+
+
+# --------------------------------------------------------------------------------------------------- simulator
+#: Per-agent simulator state: name -> (dtype, initial value).
+_AGENT_FIELDS: Final[dict[str, tuple[type, float]]] = {
+    "active": (bool, False),
+    "type": (np.int16, 0),
+    "kind": (np.int8, 0),
+    "lane": (np.int16, -1),
+    "length": (float, 0.0),
+    "width": (float, 0.0),
+    "height": (float, 0.0),
+    # followers: IDM state and parameters
+    "u": (float, 0.0),
+    "v": (float, 0.0),
+    "v0": (float, 0.0),
+    "v0_base": (float, 0.0),
+    "a": (float, 1.0),
+    "b": (float, 2.0),
+    "T": (float, 1.2),
+    "s0": (float, 2.0),
+    "ev_until": (float, -1.0),
+    "stop_u": (float, np.nan),
+    "dev": (float, 0.0),
+    "dev_sigma": (float, 0.0),
+    "acc": (float, 0.0),
+    "tau": (float, 0.8),
+    # walkers
+    "s": (float, 0.0),
+    "d": (float, 0.0),
+    "dir": (float, 1.0),
+    "side": (float, 1.0),
+    "cw": (np.int16, -1),
+    "mode": (np.int8, _WALK),
+    "pspeed": (float, 1.3),
+    "tacc": (float, 5.0),
+    "timer": (float, 0.0),
+    "fluct": (float, 0.0),
+    "yaw": (float, 0.0),
+    "vs": (float, 0.0),
+    "vd": (float, 0.0),
+}
+
+
+class _Agents:
+    """Growable per-agent state arrays of the simulator (one row per agent ever spawned).
+
+    Every name of ``_AGENT_FIELDS`` is a plain attribute holding a [cap] array (plain attributes keep the
+    per-step access cheap).
+    """
+
+    def __init__(self, cap: int = 256) -> None:
+        self.cap = cap
+        self.n = 0
+        for name, (dtype, fill) in _AGENT_FIELDS.items():
+            setattr(self, name, np.full(cap, fill, dtype=dtype))
+
+    def add(self, **values: float) -> int:
+        """Append one agent with the given field values (others keep their initial value); returns its row."""
+        if self.n == self.cap:
+            for name, (dtype, fill) in _AGENT_FIELDS.items():
+                grown = np.full(2 * self.cap, fill, dtype=dtype)
+                grown[: self.cap] = getattr(self, name)
+                setattr(self, name, grown)
+            self.cap *= 2
+        i = self.n
+        self.n += 1
+        for name, value in values.items():
+            getattr(self, name)[i] = value
+        self.active[i] = True
+        return i
+
+
+class _Simulator:
+    """One scene's simulation state; :func:`simulate` is the public entry point."""
+
+    def __init__(self, config: SceneConfig, rng: np.random.Generator) -> None:
+        self.cfg = config
+        self.road = config.road
+        self.rng = rng
+        self.ag = _Agents()
+        self.t = 0.0
+        road = self.road
+        self.n_lanes = len(road.lanes)
+        self.lane_off = np.array([ln.offset for ln in road.lanes])  # [L]
+        self.lane_dir = np.array([ln.direction for ln in road.lanes], dtype=float)  # [L]
+        self.lane_w = np.array([ln.width for ln in road.lanes])  # [L]
+        self.lane_bike = np.array([ln.kind == "bike" for ln in road.lanes])  # [L]
+        self.cw_s = np.array([c.station for c in road.crosswalks])  # [C]
+        # Lane coordinate of each crossing's near edge, per lane: u of station s_c -/+ half width.
+        half = np.array([c.width / 2 for c in road.crosswalks])  # [C]
+        u_mid = np.where(self.lane_dir[None] > 0, self.cw_s[:, None], road.length - self.cw_s[:, None])  # [C, L]
+        self.cw_u0 = u_mid - half[:, None]  # [C, L] near edge in driving direction
+        self.pending = np.zeros(self.n_lanes)
+        self.lane_flow = np.where(self.lane_bike, config.bike_flow, config.vehicle_flow)  # [L]
+        self.history: list[dict[str, np.ndarray]] = []
+
+    # ---------------------------------------------------------------- spawning
+    def _new_follower(self, lane: int, u: float, v: float | None) -> int:
+        rng, cfg = self.rng, self.cfg
+        # Sizes are typical box dimensions (m); speeds are urban (v0 of cars 38-56 km/h before speed_scale).
+        # IDM: a max acceleration, b comfortable deceleration (m/s^2), T time headway (s), s0 jam gap (m). Cars
+        # brake firmly and late (b 2.5-3.5) as urban drivers do, which keeps braking out of their own history
+        # until their leader forces it.
+        if self.lane_bike[lane]:
+            motor = rng.random() < 0.3  # motor scooters share the bike lane (ApolloScape type 4 covers both)
+            length = rng.uniform(1.7, 2.0)
+            width = rng.uniform(0.6, 0.8)
+            height = rng.uniform(1.5, 1.8)
+            v0 = (rng.uniform(6.0, 8.5) if motor else rng.uniform(3.0, 5.5)) * cfg.speed_scale
+            params = dict(a=rng.uniform(0.8, 1.5), b=2.0, T=1.0, s0=1.5, dev_sigma=0.15, type=4)
+        elif rng.random() < cfg.truck_share:
+            length = rng.uniform(8.0, 12.0)
+            width = rng.uniform(2.4, 2.6)
+            height = rng.uniform(2.9, 3.6)
+            v0 = rng.uniform(7.5, 11.0) * cfg.speed_scale
+            params = dict(a=rng.uniform(0.6, 1.0), b=2.2, T=rng.uniform(1.4, 1.9), s0=2.5, dev_sigma=0.08, type=2)
+        else:
+            length = rng.uniform(4.2, 4.9)
+            width = rng.uniform(1.75, 1.95)
+            height = rng.uniform(1.4, 1.7)
+            v0 = rng.uniform(10.5, 15.5) * cfg.speed_scale
+            params = dict(
+                a=rng.uniform(1.2, 2.0), b=rng.uniform(2.5, 3.5), T=rng.uniform(0.9, 1.5), s0=2.0, dev_sigma=0.1, type=1
+            )
+        v_init = v0 if v is None else min(v0, v)
+        params["tau"] = rng.uniform(0.5, 1.1)  # s; driver reaction lag (human reaction times are 0.5-1.5 s)
+        return self.ag.add(
+            kind=KIND_FOLLOWER, lane=lane, u=u, v=v_init, v0=v0, v0_base=v0, length=length, width=width,
+            height=height, **params,
+        )  # fmt: skip
+
+    def _new_walker(self, *, anywhere: bool, cart: bool = False) -> int:
+        rng, road = self.rng, self.road
+        side = 1.0 if rng.random() < 0.5 else -1.0
+        direction = 1.0 if rng.random() < 0.5 else -1.0
+        cw = -1
+        if cart:
+            s = rng.uniform(road.view[0], road.view[1])
+            speed = rng.uniform(0.4, 0.9)
+        elif len(self.cw_s) and rng.random() < 0.65:
+            # Appear within 35 m of a crossing, walking towards it (a bus stop, a shop door).
+            c = int(rng.integers(len(self.cw_s)))
+            s = self.cw_s[c] - direction * rng.uniform(3.0, 35.0)
+            cw = c if rng.random() < self.cfg.cross_prob else -1
+            speed = rng.uniform(1.0, 1.6)
+        else:
+            s = rng.uniform(0.0, road.length) if anywhere else (0.0 if direction > 0 else road.length)
+            speed = rng.uniform(1.0, 1.6)
+        d = side * (road.sidewalk_offset + rng.uniform(-0.8, 0.8))
+        i = self.ag.add(
+            kind=KIND_WALKER, type=5 if cart else 3, s=s, d=d, side=side, dir=direction, cw=cw, pspeed=speed,
+            tacc=rng.uniform(4.0, 7.0), length=rng.uniform(0.8, 1.4) if cart else rng.uniform(0.35, 0.6),
+            width=rng.uniform(0.6, 0.9) if cart else rng.uniform(0.45, 0.7),
+            height=rng.uniform(0.9, 1.3) if cart else rng.uniform(1.55, 1.85),
+            yaw=0.0 if direction > 0 else math.pi,
+        )  # fmt: skip
+        if not cart and rng.random() < 0.15:
+            self.ag.mode[i] = _STAND
+            self.ag.timer[i] = rng.uniform(2.0, 15.0)
+        return i
+
+    def populate(self) -> None:
+        """Fill the street at t = 0 at roughly the configured densities (warm-up then mixes it)."""
+        rng, road, cfg = self.rng, self.road, self.cfg
+        for lane in range(self.n_lanes):
+            flow = self.lane_flow[lane]
+            u = road.length - rng.uniform(0.0, 20.0)
+            while u > 0.0:
+                i = self._new_follower(lane, u, None)
+                u -= self.ag.length[i] + self.ag.v0[i] / max(flow, 1e-3) * rng.uniform(0.5, 1.5)
+        for _ in range(cfg.n_walkers):
+            self._new_walker(anywhere=True)
+        for _ in range(cfg.n_carts):
+            self._new_walker(anywhere=True, cart=True)
+        for _ in range(cfg.n_static):
+            side = 1.0 if rng.random() < 0.5 else -1.0
+            cone = rng.random() < 0.6
+            self.ag.add(
+                kind=KIND_STATIC, type=5, s=rng.uniform(road.view[0], road.view[1]),
+                d=side * rng.uniform(8.7, 9.6), length=rng.uniform(0.3, 0.5) if cone else rng.uniform(1.2, 2.0),
+                width=rng.uniform(0.3, 0.5), height=rng.uniform(0.5, 0.8) if cone else rng.uniform(0.8, 1.1),
+                yaw=rng.uniform(-math.pi, math.pi),
+            )  # fmt: skip
+
+    # ---------------------------------------------------------------- one step
+    def step(self) -> None:
+        """Advance the scene by SIM_DT."""
+        ag, rng, road, dt = self.ag, self.rng, self.road, SIM_DT
+        n = ag.n
+        active = ag.active[:n]
+        kind = ag.kind[:n]
+        fol = np.flatnonzero(active & (kind == KIND_FOLLOWER))  # [F]
+        wal = np.flatnonzero(active & (kind == KIND_WALKER))  # [W]
+        n_cw = len(self.cw_s)
+
+        # ---- followers: leaders in the same lane
+        lane = ag.lane[fol].astype(np.int64)
+        u, v, length = ag.u[fol], ag.v[fol], ag.length[fol]
+        order = np.lexsort((u, lane))
+        fo, lo, uo, vo, Lo = fol[order], lane[order], u[order], v[order], length[order]
+        nf = len(fo)
+        gap = np.full(nf, np.inf)
+        vlead = np.zeros(nf)
+        if nf > 1:
+            same = lo[1:] == lo[:-1]
+            g = uo[1:] - Lo[1:] / 2 - uo[:-1] - Lo[:-1] / 2
+            gap[:-1] = np.where(same, g, np.inf)
+            vlead[:-1] = np.where(same, vo[1:], 0.0)
+        front = uo + Lo / 2
+
+        # ---- crossings: time for each follower to reach each crossing (for the pedestrians' decisions)
+        if n_cw:
+            dist = self.cw_u0[:, lo] - front[None]  # [C, F] m from the front bumper to the near edge
+            inside = (dist < 0) & (dist > -(Lo[None] + 4.0))
+            tta = np.where(inside, 0.0, np.where(dist >= 0, dist / np.maximum(vo[None], 0.1), np.inf))  # [C, F]
+            tta_cl = np.full((n_cw, self.n_lanes), np.inf)  # [C, L] soonest arrival per crossing and lane
+            if nf:
+                starts = np.flatnonzero(np.r_[True, lo[1:] != lo[:-1]])  # followers are sorted by lane
+                tta_cl[:, lo[starts]] = np.minimum.reduceat(tta, starts, axis=1)
+        else:
+            dist = np.zeros((0, nf))
+            tta_cl = np.zeros((0, self.n_lanes))
+
+        # ---- pedestrians on a crossing block the lanes they are in or about to enter
+        mode = ag.mode[wal]
+        crossing = wal[(mode == _CROSS) & (ag.cw[wal] >= 0)]
+        blocked = np.zeros((n_cw, self.n_lanes), dtype=bool)  # [C, L]
+        if len(crossing):
+            sigma = -ag.side[crossing]  # direction of travel in d
+            r = (ag.d[crossing][:, None] - self.lane_off[None]) * sigma[:, None]  # [X, L] <0: not reached yet
+            half = self.lane_w[None] / 2
+            blk = (r > -(half + 3.0)) & (r < half + 0.8)  # [X, L]
+            for c in range(n_cw):
+                here = ag.cw[crossing] == c
+                if here.any():
+                    blocked[c] = blk[here].any(axis=0)
+        if n_cw and blocked.any():
+            b_f = blocked[:, lo]  # [C, F]
+            # Yield only where the stop is physically possible (<= 6 m/s^2); otherwise drive on.
+            stop_gap = dist - 1.0
+            can_stop = vo[None] ** 2 / (2 * np.maximum(stop_gap, 0.1)) < 6.0
+            use = b_f & (stop_gap > -1.0) & can_stop
+            g_cw = np.where(use, np.maximum(stop_gap, 0.05), np.inf).min(axis=0)  # [F]
+            closer = g_cw < gap
+            gap = np.where(closer, g_cw, gap)
+            vlead = np.where(closer, 0.0, vlead)
+
+        # ---- random events: slow-downs and brake-to-stop (a virtual stationary obstacle ahead)
+        t = self.t
+        ev_over = (ag.ev_until[fo] >= 0) & (ag.ev_until[fo] < t)
+        if ev_over.any():
+            done = fo[ev_over]
+            ag.v0[done] = ag.v0_base[done]
+            ag.stop_u[done] = np.nan
+            ag.ev_until[done] = -1.0
+        idle = ag.ev_until[fo] < 0
+        start = idle & (rng.random(nf) < self.cfg.event_rate * dt) & (uo > 10.0) & (uo < road.length - 60.0)
+        for k in np.flatnonzero(start):
+            i = fo[k]
+            if rng.random() < self.cfg.stop_share and vo[k] > 2.0:
+                b_stop = rng.uniform(*self.cfg.stop_decel)
+                d_stop = max(vo[k] ** 2 / (2 * b_stop), 4.0)
+                ag.stop_u[i] = uo[k] + Lo[k] / 2 + d_stop
+                ag.ev_until[i] = t + 2 * d_stop / max(vo[k], 1.0) + rng.uniform(1.5, 6.0)
+            else:
+                ag.v0[i] = ag.v0_base[i] * rng.uniform(0.2, 0.55)
+                ag.ev_until[i] = t + rng.uniform(3.0, 8.0)
+        stop_u = ag.stop_u[fo]
+        has_stop = ~np.isnan(stop_u)
+        if has_stop.any():
+            g_stop = np.where(has_stop, stop_u - front, np.inf)
+            closer = g_stop < gap
+            gap = np.where(closer, np.maximum(g_stop, 0.05), gap)
+            vlead = np.where(closer, 0.0, vlead)
+
+        # ---- IDM acceleration (free-road term of the improved IDM above the desired speed)
+        a, b, T, s0, v0 = ag.a[fo], ag.b[fo], ag.T[fo], ag.s0[fo], ag.v0[fo]
+        s_star = s0 + np.maximum(0.0, vo * T + vo * (vo - vlead) / (2 * np.sqrt(a * b)))
+        ratio = vo / v0
+        free = np.where(
+            ratio <= 1.0, a * (1 - ratio**4), -b * (1 - np.minimum(1 / np.maximum(ratio, 1e-6), 1.0) ** (4 * a / b))
+        )
+        acc_idm = np.clip(free - a * (s_star / np.maximum(gap, 0.05)) ** 2, -9.0, a)
+        # Driver reaction: the applied acceleration follows the IDM's with a first-order lag (tau ~ 0.5-1 s),
+        # except that a needed emergency stop (beyond -4 m/s^2) is applied at once.
+        lag = ag.acc[fo] + (acc_idm - ag.acc[fo]) * (dt / ag.tau[fo])
+        acc = np.where(acc_idm < -4.0, np.minimum(acc_idm, lag), lag)
+        v_new = np.maximum(vo + acc * dt, 0.0)
+        ag.acc[fo] = np.where(v_new > 0.0, acc, np.maximum(acc, 0.0))  # a stopped car holds no braking "memory"
+        ag.u[fo] = uo + 0.5 * (vo + v_new) * dt
+        ag.v[fo] = v_new
+        # Lateral wander inside the lane (Ornstein-Uhlenbeck, 3 s time constant).
+        tau = 3.0
+        ag.dev[fo] += -ag.dev[fo] / tau * dt + ag.dev_sigma[fo] * math.sqrt(2 * dt / tau) * rng.standard_normal(nf)
+        gone = fo[ag.u[fo] > road.length]
+        ag.active[gone] = False
+
+        # ---- spawning at lane entries (Poisson arrivals queued until the entry is free)
+        self.pending += rng.random(self.n_lanes) < self.lane_flow * dt
+        waiting = np.flatnonzero(self.pending > 0).tolist()
+        entry_u: dict[int, float] = {}
+        entry_v: dict[int, float] = {}
+        if waiting and nf:
+            first_of_lane = np.r_[True, lo[1:] != lo[:-1]]
+            entry_u = dict(zip(lo[first_of_lane].tolist(), (uo - Lo / 2)[first_of_lane].tolist(), strict=True))
+            entry_v = dict(zip(lo[first_of_lane].tolist(), vo[first_of_lane].tolist(), strict=True))
+        for ln in waiting:
+            back = entry_u.get(ln, np.inf)
+            v_last = entry_v.get(ln, np.inf)
+            v_spawn = v_last if back < 60.0 else None  # join the back of a platoon at its speed
+            need = 0.0 if v_spawn is None else 14.0 + 1.2 * v_spawn
+            if back > need:
+                i = self._new_follower(ln, 0.0, v_spawn)
+                ag.u[i] = ag.length[i] / 2
+                self.pending[ln] -= 1
+
+        # ---- walkers
+        self._step_walkers(wal, tta_cl)
+        self.t += dt
+
+    def _step_walkers(self, wal: np.ndarray, tta_cl: np.ndarray) -> None:
+        ag, rng, road, dt = self.ag, self.rng, self.road, SIM_DT
+        if len(wal) == 0:
+            return
+        n_w = len(wal)
+        mode = ag.mode[wal].copy()
+        s, d = ag.s[wal].copy(), ag.d[wal].copy()
+        side, direction, cw = ag.side[wal], ag.dir[wal], ag.cw[wal].astype(np.int64)
+        speed = ag.pspeed[wal]
+        # Speed fluctuation (OU, 4 s) so walkers are not perfectly constant.
+        ag.fluct[wal] += -ag.fluct[wal] / 4.0 * dt + 0.12 * math.sqrt(2 * dt / 4.0) * rng.standard_normal(n_w)
+        sp = speed * np.clip(1.0 + ag.fluct[wal], 0.5, 1.5)
+        vs = np.zeros(n_w)
+        vd = np.zeros(n_w)
+
+        # WALK along the sidewalk; lateral position relaxes to a personal line with a little wander.
+        walk = mode == _WALK
+        vs[walk] = direction[walk] * sp[walk]
+        target_d = side * road.sidewalk_offset
+        vd[walk] = 0.3 * (target_d[walk] - d[walk]) + 0.15 * rng.standard_normal(int(walk.sum()))
+        # Oncoming walkers on the same sidewalk, less than 6 m ahead and 1 m aside, both step to their right.
+        wi = np.flatnonzero(walk)
+        if len(wi) > 1:
+            ahead = (s[wi][None] - s[wi][:, None]) * direction[wi][:, None]  # [k, k] m along my walking direction
+            aside = np.abs(d[wi][None] - d[wi][:, None])  # [k, k]
+            oncoming = (direction[wi][None] != direction[wi][:, None]) & (side[wi][None] == side[wi][:, None])
+            oncoming &= (ahead > 0.0) & (ahead < 6.0) & (aside < 1.0)
+            dodge = wi[oncoming.any(axis=1)]
+            vd[dodge] -= direction[dodge] * 0.7  # d is left-positive, so "right" is -direction
+        cw_s = np.where(cw >= 0, self.cw_s[np.maximum(cw, 0)] if len(self.cw_s) else 0.0, np.nan)
+        with np.errstate(invalid="ignore"):
+            arrive = walk & (cw >= 0) & (direction * (cw_s - s) < 1.0 + rng.uniform(-0.5, 0.5, n_w))
+        mode[arrive] = _APPROACH
+
+        # APPROACH the kerb at the crossing.
+        appr = mode == _APPROACH
+        kerb = side * road.kerb_offset
+        to_kerb = kerb - d
+        vd[appr] = np.clip(to_kerb[appr] / dt, -sp[appr], sp[appr])
+        vs[appr] = np.clip((cw_s[appr] - s[appr]) * 0.8, -0.6, 0.6)
+        at_kerb = appr & (np.abs(to_kerb) < 0.05)
+        mode[at_kerb] = _WAIT
+
+        # WAIT for a gap: the lanes on the own side clear for the personal acceptance time, the far side 1.5 s.
+        wait = mode == _WAIT
+        if wait.any() and len(self.cw_s):
+            near_side = np.sign(self.lane_off)[None] == side[:, None]  # [W, L]
+            need = np.where(near_side, ag.tacc[wal][:, None], 1.5)  # [W, L] s
+            soonest = tta_cl[np.maximum(cw, 0)]  # [W, L]
+            safe = (soonest > need).all(axis=1)
+            go = wait & safe
+            mode[go] = _CROSS
+        vs[wait] = 0.0
+        vd[wait] = 0.0
+
+        # CROSS to the other kerb; pause at a lane edge when a vehicle in that lane arrives within 2.5 s.
+        cross = mode == _CROSS
+        if cross.any():
+            sigma = -side  # direction of travel in d
+            r = (d[:, None] - self.lane_off[None]) * sigma[:, None]  # [W, L]
+            half = self.lane_w[None] / 2
+            entering = (r > -(half + 1.2)) & (r < -half + 0.2)
+            danger = tta_cl[np.maximum(cw, 0)] < 2.5 if len(self.cw_s) else np.zeros_like(entering)
+            pause = (entering & danger).any(axis=1)
+            vd[cross] = np.where(pause[cross], 0.0, sigma[cross] * sp[cross] * 1.1)
+            vs[cross] = np.clip((cw_s[cross] - s[cross]) * 0.3, -0.3, 0.3) + 0.05 * rng.standard_normal(
+                int(cross.sum())
+            )
+            over = cross & (sigma * d >= road.kerb_offset)
+            if over.any():
+                idx = wal[over]
+                ag.side[idx] = -ag.side[idx]
+                ag.cw[idx] = -1
+                mode[over] = _WALK
+
+        # STAND still for a while, then walk on.
+        stand = mode == _STAND
+        timer = ag.timer[wal] - dt
+        mode[stand & (timer <= 0)] = _WALK
+        ag.timer[wal] = timer
+        vs[stand] = 0.0
+        vd[stand] = 0.0
+
+        s_new = s + vs * dt
+        d_new = d + vd * dt
+        on_walk = mode == _WALK  # walkers stay on their sidewalk, between the kerb and the building line
+        d_new[on_walk] = side[on_walk] * np.clip(side[on_walk] * d_new[on_walk], road.kerb_offset + 0.3, 12.3)
+        ag.s[wal], ag.d[wal], ag.mode[wal] = s_new, d_new, mode
+        ag.vs[wal], ag.vd[wal] = vs, vd
+        gone = wal[(s_new < -2.0) | (s_new > road.length + 2.0)]
+        ag.active[gone] = False
+        # Keep the sidewalks populated.
+        n_ped = int((ag.active[: ag.n] & (ag.type[: ag.n] == 3)).sum())
+        if n_ped < self.cfg.n_walkers and rng.random() < 0.3 * dt * (self.cfg.n_walkers - n_ped):
+            self._new_walker(anywhere=False)
+
+    # ---------------------------------------------------------------- recording
+    def record(self) -> None:
+        """Append the current state of every active agent to the history."""
+        ag, road = self.ag, self.road
+        n = ag.n
+        idx = np.flatnonzero(ag.active[:n])
+        kind = ag.kind[idx]
+        fol = kind == KIND_FOLLOWER
+        lane = np.maximum(ag.lane[idx], 0)
+        dirn = self.lane_dir[lane]
+        s = np.where(fol, np.where(dirn > 0, ag.u[idx], road.length - ag.u[idx]), ag.s[idx])
+        d = np.where(fol, self.lane_off[lane] + ag.dev[idx], ag.d[idx])
+        x, y, th = road.to_world(s, d)
+        v = np.where(fol, ag.v[idx], np.hypot(ag.vs[idx], ag.vd[idx]))
+        yaw_f = th + np.where(dirn > 0, 0.0, math.pi)
+        walker = kind == KIND_WALKER
+        moving = walker & (v > 0.2)
+        wi = idx[moving]
+        ag.yaw[wi] = th[moving] + np.arctan2(ag.vd[wi], ag.vs[wi])
+        yaw = np.where(fol, yaw_f, ag.yaw[idx])
+        yaw = (yaw + math.pi) % (2 * math.pi) - math.pi
+        self.history.append({"idx": idx, "x": x, "y": y, "yaw": yaw, "s": s, "d": d, "v": v})
+
+    def tracks(self) -> SceneTracks:
+        ag = self.ag
+        n, n_t = ag.n, len(self.history)
+        present = np.zeros((n, n_t), dtype=bool)
+        arrays = {key: np.full((n, n_t), np.nan) for key in ("x", "y", "yaw", "s", "d", "v")}
+        for j, h in enumerate(self.history):
+            present[h["idx"], j] = True
+            for key, arr in arrays.items():
+                arr[h["idx"], j] = h[key]
+        seen = present.any(axis=1)
+        rows = np.flatnonzero(seen)
+        return SceneTracks(
+            road=self.road,
+            dt=SIM_DT,
+            agent_type=ag.type[rows].astype(np.int64),
+            kind=ag.kind[rows].astype(np.int64),
+            lane=np.where(ag.kind[rows] == KIND_FOLLOWER, ag.lane[rows], -1).astype(np.int64),
+            size=np.stack([ag.length[rows], ag.width[rows], ag.height[rows]], axis=1),
+            present=present[rows],
+            x=arrays["x"][rows],
+            y=arrays["y"][rows],
+            heading=arrays["yaw"][rows],
+            station=arrays["s"][rows],
+            offset=arrays["d"][rows],
+            speed=arrays["v"][rows],
+        )
+
+
+def simulate(config: SceneConfig, *, duration: float, rng: np.random.Generator, warmup: float = 15.0) -> SceneTracks:
+    """Simulate one scene at 10 Hz.
+
+    Args:
+        config: street and traffic parameters.
+        duration: s of recorded scene after the warm-up.
+        rng: the random generator (consumed; same state gives the same scene).
+        warmup: s simulated before recording, so traffic has mixed from the initial placement.
+
+    Returns:
+        Per-agent time series, ``round(duration / SIM_DT)`` columns; agents never present are dropped.
+    """
+    if duration <= 0:
+        raise ValueError(f"duration must be positive, got {duration} s")
+    sim = _Simulator(config, rng)
+    sim.populate()
+    for _ in range(round(warmup / SIM_DT)):
+        sim.step()
+    for _ in range(round(duration / SIM_DT)):
+        sim.record()
+        sim.step()
+    return sim.tracks()
+
+
+# --------------------------------------------------------------------------------------------------- ApolloScape
+@dataclass(frozen=True)
+class _Noise:
+    """Measurement noise of the synthetic perception (standard deviations)."""
+
+    pos: float = 0.04  # m; LiDAR box centres are good to a few cm
+    z: float = 0.05  # m
+    size_rel: float = 0.04  # relative box size jitter per frame
+    yaw_vehicle: float = 0.02  # rad
+    yaw_walker: float = 0.12  # rad; pedestrian boxes turn a lot frame to frame in the real data
+
+
+def _frames_of(tracks: SceneTracks, n_frames: int) -> np.ndarray:
+    cols = np.arange(n_frames) * FRAME_STRIDE
+    if cols[-1] >= tracks.num_steps:
+        raise ValueError(f"scene has {tracks.num_steps} steps, too few for {n_frames} frames")
+    return cols
+
+
+def _rows(
+    tracks: SceneTracks,
+    cols: np.ndarray,
+    frame_ids: np.ndarray,
+    obs: np.ndarray,
+    ids: np.ndarray,
+    rng: np.random.Generator,
+    noise: _Noise,
+) -> np.ndarray:
+    """Observation rows [R, 10] for the observed (agent, frame) cells, sorted by frame then object id."""
+    ai, fi = np.nonzero(obs)  # agent row, frame index
+    c = cols[fi]
+    r = len(ai)
+    typ = tracks.agent_type[ai]
+    walker = tracks.kind[ai] != KIND_FOLLOWER
+    size = tracks.size[ai] * (1.0 + noise.size_rel * rng.standard_normal((r, 3)))
+    x = tracks.x[ai, c] + noise.pos * rng.standard_normal(r)
+    y = tracks.y[ai, c] + noise.pos * rng.standard_normal(r)
+    z = tracks.road.ground_z + tracks.size[ai, 2] / 2 + noise.z * rng.standard_normal(r)
+    yaw = tracks.heading[ai, c] + np.where(walker, noise.yaw_walker, noise.yaw_vehicle) * rng.standard_normal(r)
+    yaw = (yaw + math.pi) % (2 * math.pi) - math.pi
+    out = np.stack([frame_ids[fi], ids[ai], typ, x, y, z, size[:, 0], size[:, 1], size[:, 2], yaw], axis=1)  # [R, 10]
+    order = np.lexsort((out[:, 1], out[:, 0]))
+    return out[order]
+
+
+def _format(rows: np.ndarray, n_fields: int) -> str:
+    """ApolloScape text: integer frame/id/type, 3 decimals elsewhere (as the real files)."""
+    lines = []
+    ints = rows[:, :3].astype(np.int64).tolist()
+    flo = np.round(rows[:, 3:n_fields], 3).tolist()
+    for (f, o, t), vals in zip(ints, flo, strict=True):
+        lines.append(f"{f} {o} {t} " + " ".join(f"{v:.3f}" for v in vals))
+    return "\n".join(lines) + "\n"
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="ascii", newline="\n") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _check_common(seed: int, dropout: float) -> None:
+    if seed < 0:
+        raise ValueError(f"seed must be >= 0, got {seed}")
+    if not 0.0 <= dropout < 1.0:
+        raise ValueError(f"dropout must lie in [0, 1), got {dropout}")
+
+
+def write_apolloscape(
+    out_dir: Path, *, n_files: int = 12, frames_per_file: int = 120, seed: int = 0, dropout: float = 0.03
+) -> list[Path]:
+    """Write synthetic ApolloScape training files ``result_<n>_<m>_frame.txt``.
+
+    Each file is one independently drawn scene (:func:`random_scene_config`), recorded for
+    ``frames_per_file`` frames at 2 Hz. Frame ids start at 0 and step by 1, except where a file drops a run of
+    2-5 whole frames (about one file in three), where the id jumps as in the real data. Object ids are unique per
+    file, numbered from 1 in order of first appearance.
+
+    Args:
+        out_dir: directory to write into (created).
+        n_files: number of files (scenes).
+        frames_per_file: 2 Hz frames per file (>= 12, one history plus future window).
+        seed: random seed; the same seed gives byte-identical files.
+        dropout: probability that one (object, frame) observation is missing.
+
+    Returns:
+        The written paths, in order.
+    """
+    _check_common(seed, dropout)
+    if n_files < 1:
+        raise ValueError(f"n_files must be >= 1, got {n_files}")
+    if frames_per_file < APOLLO_HIST + APOLLO_FUT:
+        raise ValueError(f"frames_per_file must be >= {APOLLO_HIST + APOLLO_FUT}, got {frames_per_file}")
+    out_dir = Path(out_dir)
+    noise = _Noise()
+    paths = []
+    for k, child in enumerate(np.random.SeedSequence([seed, 0x0A90]).spawn(n_files)):
+        rng = np.random.default_rng(child)
+        cfg = random_scene_config(rng)
+        tracks = simulate(cfg, duration=frames_per_file * FRAME_DT, rng=rng)
+        cols = _frames_of(tracks, frames_per_file)
+        obs = tracks.in_view()[:, cols]  # [N, F]
+        obs &= rng.random(obs.shape) >= dropout
+        frame_ids = np.arange(frames_per_file)
+        if frames_per_file >= 40 and rng.random() < 0.35:
+            g0 = int(rng.integers(15, frames_per_file - 20))
+            obs[:, g0 : g0 + int(rng.integers(2, 6))] = False  # a dropped run of frames: the frame id jumps
+        ids = np.zeros(tracks.num_agents, dtype=np.int64)
+        seen = obs.any(axis=1)
+        first = np.where(seen, np.argmax(obs, axis=1), frames_per_file)
+        order = np.lexsort((np.arange(tracks.num_agents), first))
+        ids[order[: int(seen.sum())]] = np.arange(1, int(seen.sum()) + 1)
+        rows = _rows(tracks, cols, frame_ids, obs, ids, rng, noise)
+        path = out_dir / f"result_{8000 + seed}_{k + 1}_frame.txt"
+        _atomic_write(path, _format(rows, 10))
+        paths.append(path)
+    return paths
+
+
+def write_apolloscape_test(out_dir: Path, *, n_sequences: int = 40, seed: int = 1) -> tuple[Path, Path, Path]:
+    """Write a synthetic ApolloScape test set with its ground truth, to exercise leaderboard scoring.
+
+    ``prediction_test.txt`` holds ``n_sequences`` independent sequences of 6 consecutive observed frames in the
+    10-field format; frame ids jump by 6 between sequences (200..205, 212..217, ...) as in the real test input,
+    the skipped ids being the 6 future frames. ``prediction_gt.txt`` holds those future frames in the official
+    5-field format ``frame_id object_id object_type x y`` for every considered object that still exists in the
+    scene (noise as in the observations, no dropout), and ``considered_objects.txt`` one line per sequence: the
+    ids of types 1-4 observed in its last observed frame. Object ids are unique over the whole file.
+
+    Args:
+        out_dir: directory to write into (created).
+        n_sequences: number of test sequences.
+        seed: random seed.
+
+    Returns:
+        (prediction_test.txt, prediction_gt.txt, considered_objects.txt) paths.
+    """
+    _check_common(seed, TEST_DROPOUT)
+    if n_sequences < 1:
+        raise ValueError(f"n_sequences must be >= 1, got {n_sequences}")
+    out_dir = Path(out_dir)
+    noise = _Noise()
+    win = APOLLO_HIST + APOLLO_FUT
+    per_scene = 10  # back-to-back 12-frame windows of a 60 s scene; a future never reappears as an input
+    test_rows, gt_rows, considered = [], [], []
+    next_id = 10001
+    scenes = np.random.SeedSequence([seed, 0x7E57])
+    while len(considered) < n_sequences:
+        rng = np.random.default_rng(scenes.spawn(1)[0])
+        cfg = random_scene_config(rng)
+        n_frames = per_scene * win
+        tracks = simulate(cfg, duration=n_frames * FRAME_DT, rng=rng)
+        cols_all = _frames_of(tracks, n_frames)
+        view = tracks.in_view()[:, cols_all]  # [N, F]
+        for w in range(per_scene):
+            if len(considered) == n_sequences:
+                break
+            f0 = win * w
+            cols = cols_all[f0 : f0 + win]
+            obs = np.zeros((tracks.num_agents, win), dtype=bool)  # [N, 12] observed part only
+            obs[:, :APOLLO_HIST] = view[:, f0 : f0 + APOLLO_HIST]
+            obs[:, :APOLLO_HIST] &= rng.random((tracks.num_agents, APOLLO_HIST)) >= TEST_DROPOUT
+            last = obs[:, APOLLO_HIST - 1] & np.isin(tracks.agent_type, (1, 2, 3, 4))
+            fut = np.zeros_like(obs)
+            fut[:, APOLLO_HIST:] = last[:, None] & tracks.present[:, cols[APOLLO_HIST:]]
+            # The evaluator finds frames as runs of one frame id: every frame must have a row.
+            if not (obs[:, :APOLLO_HIST].any(axis=0).all() and fut[:, APOLLO_HIST:].any(axis=0).all()):
+                continue
+            base = 200 + win * len(considered)
+            frame_ids = np.arange(base, base + win)
+            seen = obs.any(axis=1)
+            ids = np.zeros(tracks.num_agents, dtype=np.int64)
+            ids[seen] = np.arange(next_id, next_id + int(seen.sum()))
+            next_id += int(seen.sum())
+            test_rows.append(_rows(tracks, cols, frame_ids, obs, ids, rng, noise))
+            gt_rows.append(_rows(tracks, cols, frame_ids, fut, ids, rng, noise))
+            considered.append(np.sort(ids[last]))
+    test_path = out_dir / "prediction_test.txt"
+    gt_path = out_dir / "prediction_gt.txt"
+    cons_path = out_dir / "considered_objects.txt"
+    _atomic_write(test_path, _format(np.concatenate(test_rows), 10))
+    _atomic_write(gt_path, _format(np.concatenate(gt_rows), 5))
+    _atomic_write(cons_path, "".join(" ".join(str(i) for i in c.tolist()) + "\n" for c in considered))
+    return test_path, gt_path, cons_path

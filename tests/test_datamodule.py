@@ -1,0 +1,192 @@
+"""Loading (``data/dataset.py``, ``data/datamodule.py``): batch gathering, augmentation, samplers, the DataModule.
+
+``PointSetDataset.__getitems__`` is checked against a slow per-sample reference built from the decoded arrays; the
+DataModule runs prepare_data + setup + its loaders on a tiny raw directory (no Trainer needed).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from ust_bench.data.batch import Batch
+from ust_bench.data.datamodule import DATAMODULES, ApolloScapeDataModule
+from ust_bench.data.dataset import ContiguousShardSampler, PointSetDataset
+from ust_bench.data.schema import F_HAS_VEL, F_IS_TARGET, F_T, F_TYPE, F_VX, F_VY, F_X, F_Y, NUM_POINT_FIELDS
+from ust_bench.data.shards import MANIFEST, SplitArrays, read_split
+from ust_bench.data.spec import APOLLOSCAPE
+from ust_bench.data.windows import WindowParams
+
+
+def write_scene(path: Path, *, n_agents: int = 8, n_frames: int = 30, seed: int = 0, drop: float = 0.1) -> Path:
+    """Write an ApolloScape-format file of agents on straight lines (types cycling 1..5) with random dropouts."""
+    rng = np.random.default_rng(seed)
+    start = rng.uniform(-30.0, 30.0, size=(n_agents, 2))  # m
+    vel = rng.uniform(-3.0, 3.0, size=(n_agents, 2))  # m per frame
+    lines = []
+    for f in range(n_frames):
+        for a in range(n_agents):
+            if rng.random() < drop:
+                continue
+            x, y = start[a] + f * vel[a]
+            lines.append(f"{100 + f} {a + 1} {a % 5 + 1} {x:.3f} {y:.3f} 0.0 1.0 1.0 1.0 0.0")
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+@pytest.fixture
+def raw_dir(tmp_path: Path) -> Path:
+    d = tmp_path / "raw"
+    d.mkdir()
+    for i in range(3):  # sorted index 2 is validation
+        write_scene(d / f"result_{i:04d}_1_frame.txt", seed=10 + i)
+    return d
+
+
+@pytest.fixture
+def prepared(raw_dir: Path, tmp_path: Path) -> ApolloScapeDataModule:
+    dm = ApolloScapeDataModule(raw=raw_dir, cache_root=tmp_path / "cache", params=WindowParams(min_future=0))
+    dm.prepare_data()
+    dm.setup("fit")
+    return dm
+
+
+@pytest.fixture
+def split(prepared: ApolloScapeDataModule) -> SplitArrays:
+    return read_split(prepared.resolve_dir() / "train")
+
+
+def reference(d: SplitArrays, i: int) -> dict[str, np.ndarray]:
+    """One sample, sliced by hand from the decoded arrays."""
+    return {
+        "points": d.points[d.offsets[i] : d.offsets[i + 1]],
+        "hist": d.hist[i],
+        "hist_mask": d.hist_mask[i],
+        "fut": d.fut[i],
+        "fut_mask": d.fut_mask[i],
+        "agent_type": d.agent_type[i],
+        "origin": d.origin[i],
+        "heading": d.heading[i],
+    }
+
+
+@pytest.mark.parametrize(
+    "indices", [[0], [5, 1, 5, 0], "all", "reversed", "random"], ids=["one", "repeats", "all", "reversed", "random"]
+)
+def test_getitems_matches_per_sample_reference(split: SplitArrays, indices: list[int] | str) -> None:
+    n = len(split)
+    rng = np.random.default_rng(0)
+    named = {"all": list(range(n)), "reversed": list(range(n))[::-1], "random": rng.integers(0, n, 40).tolist()}
+    idx = named[indices] if isinstance(indices, str) else indices
+    assert isinstance(idx, list)
+    batch = PointSetDataset(split).__getitems__(idx)
+    assert isinstance(batch, Batch) and batch.batch_size == len(idx)
+    ps = batch.point_sample.numpy()  # [P]
+    assert np.all(np.diff(ps) >= 0) and batch.points.shape == (len(ps), NUM_POINT_FIELDS)
+    assert batch.points.dtype == torch.float32 and batch.point_sample.dtype == torch.int64
+    np.testing.assert_array_equal(batch.sample_id.numpy(), idx)
+    for b, i in enumerate(idx):
+        ref = reference(split, i)
+        np.testing.assert_array_equal(batch.points[ps == b].numpy(), ref["points"])
+        for name in ("hist", "hist_mask", "fut", "fut_mask", "agent_type", "origin", "heading"):
+            np.testing.assert_array_equal(getattr(batch, name)[b].numpy(), ref[name], err_msg=name)
+    th, tf = APOLLOSCAPE.hist_steps, APOLLOSCAPE.fut_steps
+    assert batch.hist.shape == (len(idx), th, 2) and batch.fut.shape == (len(idx), tf, 2)
+    assert batch.hist_mask.dtype == torch.bool and batch.fut_mask.shape == (len(idx), tf)
+
+
+def test_getitem_is_a_batch_of_one(split: SplitArrays) -> None:
+    one = PointSetDataset(split)[3]
+    np.testing.assert_array_equal(one.points.numpy(), reference(split, 3)["points"])
+    assert one.batch_size == 1 and set(one.point_sample.tolist()) == {0}
+
+
+def test_rotation_augmentation_preserves_geometry_and_to_world(split: SplitArrays) -> None:
+    idx = list(range(min(len(split), 64)))
+    plain = PointSetDataset(split).__getitems__(idx)
+    rot = PointSetDataset(split, augment_rotation=True, seed=1).__getitems__(idx)
+    ps = plain.point_sample
+    assert not torch.allclose(rot.points[:, F_X], plain.points[:, F_X])  # it did rotate
+    keep = [F_T, F_TYPE, F_IS_TARGET, F_HAS_VEL]  # fields a rotation must not touch
+    torch.testing.assert_close(rot.points[:, keep], plain.points[:, keep], rtol=0, atol=0)
+    speed = torch.hypot(plain.points[:, F_VX], plain.points[:, F_VY])  # [P]
+    torch.testing.assert_close(torch.hypot(rot.points[:, F_VX], rot.points[:, F_VY]), speed, rtol=1e-5, atol=1e-4)
+    for b in range(len(idx)):  # pairwise distances within each sample are unchanged
+        p0, p1 = plain.points[ps == b][:, F_X : F_Y + 1], rot.points[ps == b][:, F_X : F_Y + 1]  # [P_b, 2]
+        dist0, dist1 = (p0[:, None] - p0[None]).norm(dim=-1), (p1[:, None] - p1[None]).norm(dim=-1)  # [P_b, P_b]
+        torch.testing.assert_close(dist1, dist0, rtol=1e-5, atol=1e-4)
+    # the same world positions come back through to_world with the rotated heading
+    torch.testing.assert_close(rot.to_world(rot.hist), plain.to_world(plain.hist), rtol=0, atol=1e-3)
+    torch.testing.assert_close(rot.to_world(rot.fut), plain.to_world(plain.fut), rtol=0, atol=1e-3)
+    torch.testing.assert_close(rot.hist[~rot.hist_mask], torch.zeros_like(rot.hist[~rot.hist_mask]))  # 0 stays 0
+    # the origin of every sample stays at (0, 0): the target's last point
+    last = (rot.points[:, F_IS_TARGET] == 1) & (rot.points[:, F_T] == 0)
+    torch.testing.assert_close(rot.points[last][:, F_X : F_Y + 1], torch.zeros(int(last.sum()), 2), atol=1e-5, rtol=0)
+
+
+@pytest.mark.parametrize("n", [0, 1, 7, 10, 13])
+@pytest.mark.parametrize("replicas", [1, 2, 3, 4])
+def test_contiguous_shard_sampler_covers_every_index_once(n: int, replicas: int) -> None:
+    ranks = [ContiguousShardSampler(n, replicas, r) for r in range(replicas)]
+    seen = [i for s in ranks for i in s]
+    assert seen == list(range(n))  # each index exactly once, in order across ranks
+    lengths = [len(s) for s in ranks]
+    assert lengths == [len(list(s)) for s in ranks]
+    assert max(lengths) - min(lengths) <= 1
+
+
+def test_datamodule_prepare_setup_and_loaders(prepared: ApolloScapeDataModule) -> None:
+    dm = prepared
+    m = dm.manifest
+    assert m is not None and (dm.resolve_dir() / MANIFEST).is_file()
+    assert dm.available_splits() == ["train", "val"]
+    assert m["splits"]["val"]["files"] == 1
+    dm.batch_size = 16
+    n_train = 0
+    for batch in dm.train_dataloader():
+        assert isinstance(batch, Batch)
+        assert batch.points.shape[1] == NUM_POINT_FIELDS and batch.batch_size <= 16
+        assert int(batch.point_sample.max()) == batch.batch_size - 1
+        n_train += batch.batch_size
+    assert n_train == m["splits"]["train"]["samples"]
+    ids = torch.cat([b.sample_id for b in dm.val_dataloader()])
+    assert ids.tolist() == list(range(m["splits"]["val"]["samples"]))  # unshuffled, every sample once
+    shuffled = torch.cat([b.sample_id for b in dm.train_dataloader()])
+    assert sorted(shuffled.tolist()) == list(range(n_train)) and shuffled.tolist() != list(range(n_train))
+    assert next(iter(dm.test_dataloader())).batch_size > 0  # no test split: falls back to val
+
+
+def test_datamodule_all_split_and_prepared_dir(prepared: ApolloScapeDataModule, tmp_path: Path) -> None:
+    train, val = prepared.dataset("train"), prepared.dataset("val")
+    both = prepared.dataset("all")
+    assert len(both) == len(train) + len(val)
+    j = len(val) - 1
+    got = both.__getitems__([len(train) + j])
+    np.testing.assert_array_equal(got.points.numpy(), val.__getitems__([j]).points.numpy())
+    with pytest.raises(KeyError, match="test"):
+        prepared.dataset("test")
+    again = ApolloScapeDataModule(data_dir=prepared.resolve_dir())
+    again.prepare_data()  # a prepared directory needs no conversion
+    again.setup()
+    assert len(again.dataset("val")) == len(val)
+
+
+def test_datamodule_setup_before_prepare_fails(raw_dir: Path, tmp_path: Path) -> None:
+    dm = ApolloScapeDataModule(raw=raw_dir, cache_root=tmp_path / "empty")
+    with pytest.raises(FileNotFoundError, match="prepare"):
+        dm.setup()
+    with pytest.raises(ValueError):
+        ApolloScapeDataModule()
+
+
+def test_datamodule_uses_the_isolated_cache_by_default(raw_dir: Path, isolated_home: Path) -> None:
+    dm = ApolloScapeDataModule(raw=raw_dir, augment_rotation=True)
+    dm.prepare_data()
+    dm.setup()
+    assert dm.resolve_dir().is_relative_to(isolated_home)
+    assert dm.dataset("train").augment_rotation and not dm.dataset("val").augment_rotation
+    assert dm.params == WindowParams(context_range=APOLLOSCAPE.context_range)
+    assert DATAMODULES["apolloscape"] is ApolloScapeDataModule
