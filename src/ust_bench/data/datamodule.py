@@ -22,7 +22,7 @@ from ust_bench import paths
 from ust_bench.data import apolloscape
 from ust_bench.data.dataset import ContiguousShardSampler, PointSetDataset, identity_collate
 from ust_bench.data.shards import MANIFEST, SplitArrays, cache_dir, cache_key, prepare, read_split
-from ust_bench.data.spec import APOLLOSCAPE, ARGOVERSE1, ARGOVERSE2, DatasetSpec
+from ust_bench.data.spec import APOLLOSCAPE, ARGOVERSE1, ARGOVERSE2, NGSIM, DatasetSpec
 from ust_bench.data.windows import Recording, WindowParams
 
 
@@ -93,7 +93,7 @@ class PointSetDataModule(L.LightningDataModule):
         self.raw = [Path(p) for p in raw] if isinstance(raw, list) else (Path(raw) if raw is not None else None)
         self.data_dir = Path(data_dir) if data_dir is not None else None
         self.cache_root = Path(cache_root) if cache_root is not None else paths.cache_root()
-        self.params = params or WindowParams(context_range=self.spec.context_range)
+        self.params = params or self.make_params()
         self.batch_size = batch_size
         self.num_workers = num_workers
         self.augment_rotation = augment_rotation
@@ -120,6 +120,20 @@ class PointSetDataModule(L.LightningDataModule):
         """The map hook of ``shards.prepare`` (None for datasets without maps)."""
         return None
 
+    @classmethod
+    def make_params(cls, context_range: float | None = None, align_heading: bool = False) -> Any:
+        """Windowing parameters from the CLI's options (``context_range`` in metres; None: the spec's)."""
+        return WindowParams(
+            context_range=cls.spec.context_range if context_range is None else context_range,
+            align_heading=align_heading,
+        )
+
+    def window(self) -> Callable[[Recording, DatasetSpec, Any], Any]:
+        """The windowing function: the generic one, unless a dataset's protocol needs its own."""
+        from ust_bench.data.windows import window_recording
+
+        return window_recording
+
     def run_prepare(
         self,
         splits: dict[str, list[Path]] | None = None,
@@ -136,6 +150,7 @@ class PointSetDataModule(L.LightningDataModule):
             progress=progress,
             extra=self.extra(),
             lanes=self.lanes_hook(),
+            window=self.window(),
         )
 
     def prepare_data(self, progress: Callable[[Path], None] | None = None) -> None:
@@ -347,3 +362,47 @@ class Argoverse2DataModule(_ArgoverseBase):
 
 DATAMODULES["argoverse"] = ArgoverseDataModule
 DATAMODULES["argoverse2"] = Argoverse2DataModule
+
+
+def _read_ngsim(path: Path) -> Any:
+    from ust_bench.data import ngsim
+
+    return ngsim.iter_recordings(ngsim.read_table(path))
+
+
+def _ngsim_splits(files: list[Path]) -> dict[str, list[Path]]:
+    from ust_bench.data.shards import READER_SPLITS
+
+    return {READER_SPLITS: sorted(files)}  # the split is by vehicle id within each file (conv-social-pooling)
+
+
+def _ngsim_discover(raw: Any) -> list[Path]:
+    from ust_bench.data import ngsim
+
+    if isinstance(raw, (list, tuple)):
+        return sorted(p for r in raw for p in ngsim.list_files(Path(r)))
+    return ngsim.list_files(Path(raw))
+
+
+class NgsimDataModule(PointSetDataModule):
+    """NGSIM US-101/I-80 under the conv-social-pooling protocol: 16 history and 25 future steps at 5 Hz, split by
+    vehicle id within each file, UST's lane-box context (``--context-range`` in feet: 90 UST, 180 UST-180)."""
+
+    spec = NGSIM
+    reader = Reader(_ngsim_discover, _ngsim_splits, _read_ngsim)
+
+    @classmethod
+    def make_params(cls, context_range: float | None = None, align_heading: bool = False) -> Any:
+        from ust_bench.data.windows_lane import LaneWindowParams
+
+        if align_heading:
+            raise ValueError("ngsim: --align-heading is not part of the protocol (x is lateral, y longitudinal)")
+        return LaneWindowParams(context_range_ft=90.0 if context_range is None else context_range)
+
+    def window(self) -> Callable[[Recording, DatasetSpec, Any], Any]:
+        from ust_bench.data.windows_lane import window_lane_recording
+
+        return window_lane_recording
+
+
+DATAMODULES["ngsim"] = NgsimDataModule

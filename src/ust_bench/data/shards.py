@@ -36,6 +36,9 @@ from ust_bench.data.windows import Recording, SampleArrays, WindowParams, window
 ROW_GROUP: Final[int] = 2048  # samples per parquet row group: large enough to decode at >10M points/s
 ROWS_PER_FILE: Final[int] = 65536  # samples per part file; bounds the converter's memory
 MANIFEST: Final[str] = "manifest.json"
+#: Key of a ``splits`` dict whose files each hold several splits: the reader tags every recording with its split
+#: (``Recording.split``), as NGSIM's protocol splits by vehicle id within each file.
+READER_SPLITS: Final[str] = "(by reader)"
 #: Float columns do not repeat, so dictionary encoding only costs decode time; lz4 decodes faster than snappy.
 WRITE_OPTIONS: Final[dict[str, Any]] = {
     "row_group_size": ROW_GROUP,
@@ -178,7 +181,7 @@ class _SplitWriter:
 
 def prepare(
     spec: DatasetSpec,
-    read: Callable[[Path], list[Recording]],
+    read: Callable[[Path], Iterable[Recording]],
     splits: dict[str, list[Path]],
     cache_root: Path,
     params: WindowParams,
@@ -187,12 +190,13 @@ def prepare(
     extra: dict[str, Any] | None = None,
     force: bool = False,
     lanes: Callable[[Recording, SampleArrays, int], pa.Table] | None = None,
+    window: Callable[[Recording, DatasetSpec, Any], SampleArrays] = window_recording,
 ) -> tuple[Path, dict[str, Any], bool]:
     """Convert raw files into shards, once.
 
     Args:
         spec: dataset facts.
-        read: the dataset reader: one raw file -> recordings (may raise ``SkipRecording``).
+        read: the dataset reader: one raw file -> recordings, a list or an iterator (may raise ``SkipRecording``).
         splits: split name -> raw files, from the reader's split rule.
         cache_root: where prepared datasets live.
         params: windowing parameters (part of the cache key).
@@ -201,6 +205,7 @@ def prepare(
         force: rebuild even if a complete cache exists.
         lanes: map hook: (recording, its samples, first sample_id) -> lane table rows (``data/lanes.py``);
             its parameters must be in ``extra``.
+        window: the windowing function (generic by default; NGSIM's lane-box rule is ``windows_lane``).
 
     Returns:
         (directory, manifest, reused): ``reused`` is True when a complete cache already existed.
@@ -216,8 +221,22 @@ def prepare(
     skipped: dict[str, int] = {}
     split_stats: dict[str, Any] = {}
     try:
+        writers: dict[str, _SplitWriter] = {}
+        split_files: dict[str, set[str]] = {}
+
+        def writer_for(split: str) -> _SplitWriter:
+            if split not in writers:
+                writers[split] = _SplitWriter(
+                    tmp / split, spec, SampleArrays(), lane_tables=[] if lanes is not None else None
+                )
+            return writers[split]
+
+        for split in spec.splits:  # every split of the spec exists, possibly empty
+            if split in splits or READER_SPLITS in splits:
+                writer_for(split)
         for split, paths in splits.items():
-            writer = _SplitWriter(tmp / split, spec, SampleArrays(), lane_tables=[] if lanes is not None else None)
+            if split != READER_SPLITS:
+                writer_for(split)
             for path in paths:
                 ident = source_identity([path])[0]
                 try:
@@ -228,28 +247,38 @@ def prepare(
                     if progress:
                         progress(path)
                     continue
-                n_samples = 0
+                n_samples = rows = n_recs = 0
+                frames: set[int] = set()
+                agents: set[int] = set()
                 for rec in recs:
-                    arrays = window_recording(rec, spec, params)
+                    target = getattr(rec, "split", None) or split
+                    writer = writer_for(target)
+                    split_files.setdefault(target, set()).add(str(path))
+                    arrays = window(rec, spec, params)
                     first = writer.written + len(writer.pending)
                     writer.add(arrays, lanes(rec, arrays, first) if lanes is not None else None)
                     n_samples += len(arrays)
+                    n_recs += 1
+                    rows += len(rec)
+                    frames.update(np.unique(rec.step).tolist())
+                    agents.update(np.unique(rec.track).tolist())
                 sources.append(
                     ident
                     | {
                         "split": split,
-                        "recordings": len(recs),
-                        "rows": int(sum(len(r) for r in recs)),
-                        "frames": int(sum(len(np.unique(r.step)) for r in recs)),
-                        "agents": int(sum(len(np.unique(r.track)) for r in recs)),
+                        "recordings": n_recs,
+                        "rows": rows,
+                        "frames": len(frames),
+                        "agents": len(agents),
                         "samples": n_samples,
                     }
                 )
                 if progress:
                     progress(path)
+        for split, writer in writers.items():
             writer.flush()
             split_stats[split] = {
-                "files": len(paths),
+                "files": len(split_files.get(split, splits.get(split, []))),
                 "samples": writer.written,
                 "points": writer.points,
                 "per_type": writer.per_type or {},

@@ -140,4 +140,25 @@ ARGOVERSE2: Final = DatasetSpec(
 )
 
 
-SPECS: Final[dict[str, DatasetSpec]] = {s.name: s for s in (APOLLOSCAPE, ARGOVERSE1, ARGOVERSE2)}
+#: NGSIM US-101 / I-80 under the conv-social-pooling protocol (data/ngsim.py states every choice).
+NGSIM: Final = DatasetSpec(
+    name="ngsim",
+    dt=0.2,  # 0.2 s: 10 Hz downsampled by 2, as conv-social-pooling's d_s=2
+    hist_steps=16,  # 16: t-30..t every 2nd frame, t included
+    fut_steps=25,  # 25: t+2..t+50 every 2nd frame
+    # v_Class -> canonical type. NGSIM's "auto" includes vans and pick-ups; "truck" includes buses.
+    type_map={1: AgentType.CYCLIST, 2: AgentType.CAR, 3: AgentType.TRUCK},
+    target_types=frozenset({1, 2, 3}),  # the reference predicts every vehicle, whatever its class
+    splits=("train", "val", "test"),
+    window="sliding",  # every frame that passes the sample rule ends a history
+    frame_stride=2,
+    has_types=True,
+    has_maps=False,
+    min_future=1,  # the reference keeps a sample with one future frame (last frame > t + 1); the rest is masked
+    context_range=27.432,  # 27.432 m: CS-LSTM's +-90 ft longitudinal window (UST); UST-180 doubles it
+    metrics=("rmse",),  # per-step RMSE pooled over the set (metrics.RMSEPerStep), reported at 1-5 s
+    primary_metric="rmse_25",  # RMSE at 5 s (step 25) selects checkpoints; the forecaster logs rmse_1..rmse_25
+)
+
+
+SPECS: Final[dict[str, DatasetSpec]] = {s.name: s for s in (APOLLOSCAPE, ARGOVERSE1, ARGOVERSE2, NGSIM)}

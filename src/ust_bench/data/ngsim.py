@@ -1,0 +1,476 @@
+"""NGSIM US-101 / I-80 reader, following conv-social-pooling's ``preprocess_data.m`` (paper section IV-A, "NGSIM").
+
+The paper evaluates on NGSIM "with the same experiment setting as" Deo and Trivedi's CS-LSTM
+(nachiket92/conv-social-pooling). This module reads the raw trajectory text files and applies that protocol's
+data rules; :mod:`ust_bench.data.windows_lane` cuts the samples. Every choice, and where we deviate:
+
+- **Format.** 18 whitespace-separated numeric columns (:data:`COLUMNS`), no header, feet, 10 Hz. Any run of
+  spaces or tabs separates columns; blank lines are skipped; ``\\r\\n`` is accepted.
+- **Columns kept.** Vehicle_ID, Frame_ID, Local_X (lateral), Local_Y (longitudinal), Lane_ID, as the reference,
+  plus v_Class for the point ``type`` feature (the reference has no types). All 18 columns must be finite numbers.
+- **Units.** Feet become metres here and nowhere else: ``x = Local_X * 0.3048``, ``y = Local_Y * 0.3048``.
+  The reference keeps feet and converts its RMSE at the end; the two are equal up to float rounding.
+- **Dataset ids.** The six protocol files (:data:`PROTOCOL_FILES`) are ids 1-6 by file stem. Any other ``*.txt``
+  stem gets an id from 7 upwards, in sorted order of the other stems of the same call (so the derived I-80
+  extract ``i80-0400-0415`` alone is id 7).
+- **Lanes.** On US-101 (stems starting ``us101``) Lane_ID >= 6 becomes 6: the auxiliary lane and the ramps are
+  one lane, as in the reference.
+- **Split.** Within each file, by vehicle id against ``max`` = the file's largest vehicle id: train id <=
+  round(0.7 max), val <= round(0.8 max), test above. The reference computes ``0.7 * max`` in MATLAB single
+  precision (its arrays are ``single``) and rounds halves away from zero; :func:`split_bounds` does the same
+  (it matters, e.g. max 45: 0.7 * 45 is 31.5 in single precision, so the bound is 32, not double's 31).
+- **Segments.** A vehicle's rows are sorted by frame and cut wherever the frame does not advance by exactly 1.
+  The reference indexes tracks by row position and so silently bridges such jumps; we never do.
+- **Sample rule.** A row (vehicle, frame t) is a sample when, in its segment, the 31st frame is <= t and the last
+  frame is > t + 1 (the reference's ``tracks(1,31) <= t && tracks(1,end) > t+1``): 3 s of history and at least one
+  future frame at 5 Hz.
+- **5 Hz streams.** History t-30..t and future t+2..t+50 use every 2nd frame, so all frames of one window share
+  t's parity. Each file/split is emitted as two parity streams (even and odd frames) whose integer ``step`` is
+  ``frame // 2``: the window of raw frame t is the window of step ``t // 2`` in the parity ``t % 2`` stream.
+- **Streaming.** A file is parsed in byte blocks (``block_bytes``) into compact columns (about 50 bytes per row),
+  one file at a time, and emitted in time chunks of ``chunk_frames`` anchor frames (plus the 30 frames before and
+  50 after that their windows need), so memory is bounded by one file's columns plus one chunk's samples.
+- **Bad input** raises :class:`~ust_bench.errors.InputError` naming the file, the 1-based line and the column:
+  wrong column count, non-numeric or non-finite values, non-integral or out-of-range ids, lanes and classes,
+  duplicate (vehicle, frame) rows, empty files, missing files or directories.
+"""
+
+from __future__ import annotations
+
+import io
+import warnings
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Final
+
+import numpy as np
+
+from ust_bench.data.windows import Recording
+from ust_bench.errors import InputError
+
+#: Exact international foot in metres; the only place NGSIM's feet are converted.
+FEET_TO_M: Final[float] = 0.3048
+
+#: NGSIM frame period: 10 Hz.
+FRAME_DT: Final[float] = 0.1
+
+#: Raw frames per model step: the protocol uses 5 Hz.
+FRAME_STRIDE: Final[int] = 2
+
+#: Raw frames of history before t (3 s) and of future after t (5 s), as in conv-social-pooling (t_h=30, t_f=50).
+HIST_FRAMES: Final[int] = 30
+FUT_FRAMES: Final[int] = 50
+
+#: The 18 raw columns, in file order (NGSIM trajectory documentation, quoted in ../shared/data/ngsim/SOURCE.md).
+COLUMNS: Final[tuple[str, ...]] = (
+    "Vehicle_ID",
+    "Frame_ID",
+    "Total_Frames",
+    "Global_Time",  # ms since 1970
+    "Local_X",  # ft, lateral, from the left-most edge of the section in the direction of travel
+    "Local_Y",  # ft, longitudinal, from the entry edge (front centre of the vehicle)
+    "Global_X",  # ft, state plane
+    "Global_Y",
+    "v_Length",  # ft
+    "v_Width",  # ft
+    "v_Class",  # 1 motorcycle, 2 auto, 3 truck
+    "v_Vel",  # ft/s
+    "v_Acc",  # ft/s^2
+    "Lane_ID",  # 1 = left-most (median) lane; US-101: 6 auxiliary, 7-8 ramps
+    "Preceding",  # vehicle id, 0 = none
+    "Following",
+    "Space_Headway",  # ft
+    "Time_Headway",  # s
+)
+NUM_COLUMNS: Final[int] = len(COLUMNS)
+_KEPT: Final[tuple[str, ...]] = ("Vehicle_ID", "Frame_ID", "Local_X", "Local_Y", "v_Class", "Lane_ID")
+C_VEHICLE, C_FRAME, C_X, C_Y, C_CLASS, C_LANE = (COLUMNS.index(c) for c in _KEPT)
+
+#: conv-social-pooling's input files, in dataset-id order (id = position + 1).
+PROTOCOL_FILES: Final[tuple[str, ...]] = (
+    "us101-0750-0805",
+    "us101-0805-0820",
+    "us101-0820-0835",
+    "i80-1600-1615",
+    "i80-1700-1715",
+    "i80-1715-1730",
+)
+
+#: US-101 lane ids at or above this are clamped to it (auxiliary lane and ramps), as ``preprocess_data.m`` does.
+US101_MAX_LANE: Final[int] = 6
+
+#: Fractions of the maximum vehicle id that bound train and val (70 / 10 / 20 %).
+SPLIT_FRACTIONS: Final[tuple[float, float]] = (0.7, 0.8)
+SPLITS: Final[tuple[str, ...]] = ("train", "val", "test")
+
+#: Anchor frames per emitted chunk (40 s): about 20k samples (~70 MB of float32 points at ~110 points per sample)
+#: per recording on a busy synthetic file. Bounds memory only; the samples do not depend on it.
+DEFAULT_CHUNK_FRAMES: Final[int] = 400
+
+#: Bytes of text parsed at once.
+DEFAULT_BLOCK_BYTES: Final[int] = 1 << 24
+
+
+
+@dataclass
+class NgsimTable:
+    """One raw file, parsed, converted to metres and annotated with the protocol's split, segments and samples.
+
+    Rows are sorted by (vehicle, frame); all arrays are [R].
+
+    Attributes:
+        path: the raw file.
+        name: its stem.
+        dataset_id: 1-6 for the protocol files, 7+ otherwise.
+        vehicle: int64 Vehicle_ID.
+        frame: int64 Frame_ID (10 Hz).
+        x: float64 metres, Local_X (lateral).
+        y: float64 metres, Local_Y (longitudinal).
+        lane: int16 Lane_ID (US-101: clamped to 6).
+        v_class: int16 v_Class.
+        line: int64 1-based line of the row in the file.
+        split: int8 index into ``SPLITS``.
+        segment: int64 contiguous-segment id within the file (increasing along the row order).
+        sample: bool, the row passes the sample rule.
+    """
+
+    path: Path
+    name: str
+    dataset_id: int
+    vehicle: np.ndarray
+    frame: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    lane: np.ndarray
+    v_class: np.ndarray
+    line: np.ndarray
+    split: np.ndarray
+    segment: np.ndarray
+    sample: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.frame)
+
+
+@dataclass(kw_only=True)
+class LaneRecording(Recording):
+    """A :class:`~ust_bench.data.windows.Recording` of one file, split and parity stream, with lanes.
+
+    ``step`` is ``frame // 2``, ``t`` is ``frame * 0.1`` s, ``track`` the Vehicle_ID, ``raw_type`` the v_Class,
+    ``x``/``y`` Local_X/Local_Y in metres, ``anchors`` the steps of this chunk's anchor frames. Rows are sorted by
+    (segment, step). Extra [R] arrays:
+
+    Attributes:
+        frame: int64 raw Frame_ID (``step * 2 + parity``).
+        lane: int16 Lane_ID (after clamping).
+        segment: int64 contiguous-segment id (file-wide).
+        sample: bool, the row is a sample of this chunk (passes the sample rule and its frame is an anchor here).
+        split: "train", "val" or "test"; every row of the recording belongs to it.
+        dataset_id: the file's dataset id.
+        parity: 0 for the even-frame stream, 1 for the odd one.
+    """
+
+    frame: np.ndarray
+    lane: np.ndarray
+    segment: np.ndarray
+    sample: np.ndarray
+    split: str
+    dataset_id: int
+    parity: int
+
+
+def split_bounds(max_id: int) -> tuple[int, int]:
+    """The largest train and val vehicle ids of a file, exactly as ``preprocess_data.m`` computes them.
+
+    ``round(0.7 * max)`` and ``round(0.8 * max)`` with the product in single precision (the reference's data is
+    ``single``) and halves rounded away from zero (MATLAB ``round``).
+
+    Args:
+        max_id: the file's largest Vehicle_ID.
+
+    Returns:
+        (ul1, ul2): train is id <= ul1, val ul1 < id <= ul2, test id > ul2.
+    """
+    m = np.float32(max_id)
+    out = []
+    for frac in SPLIT_FRACTIONS:
+        prod = float(np.float32(frac) * m)  # exact in float64
+        out.append(int(np.sign(prod) * np.floor(abs(prod) + 0.5)))
+    return out[0], out[1]
+
+
+def dataset_ids(paths: Sequence[Path]) -> dict[Path, int]:
+    """Dataset id of each file: protocol stems 1-6, other stems 7, 8, ... in sorted order of stem.
+
+    Args:
+        paths: raw files of one conversion.
+
+    Returns:
+        path -> dataset id.
+    """
+    ids: dict[Path, int] = {}
+    others = sorted({Path(p).stem for p in paths if Path(p).stem not in PROTOCOL_FILES})
+    for p in paths:
+        stem = Path(p).stem
+        ids[Path(p)] = (
+            PROTOCOL_FILES.index(stem) + 1 if stem in PROTOCOL_FILES else len(PROTOCOL_FILES) + 1 + others.index(stem)
+        )
+    return ids
+
+
+def list_files(raw: Path) -> list[Path]:
+    """The raw files of ``raw``: the file itself, or the ``*.txt`` files of a directory in sorted order.
+
+    Raises:
+        InputError: ``raw`` does not exist, or the directory holds no ``*.txt`` file.
+    """
+    raw = Path(raw)
+    if not raw.exists():
+        raise InputError(raw, None, None, "no such file or directory")
+    if raw.is_file():
+        return [raw]
+    files = sorted(p for p in raw.glob("*.txt") if p.is_file())
+    if not files:
+        raise InputError(raw, None, None, "no NGSIM trajectory files (*.txt) in this directory")
+    return files
+
+
+def _block_error(text: str, path: Path, first_line: int, cause: Exception) -> InputError:
+    """Locate the first malformed line of a block that the fast parser rejected (slow, only on bad input)."""
+    for i, line in enumerate(text.split("\n")):
+        tokens = line.split()
+        if not tokens:
+            continue
+        lineno = first_line + i
+        if len(tokens) != NUM_COLUMNS:
+            field = COLUMNS[len(tokens)] if len(tokens) < NUM_COLUMNS else f"column {NUM_COLUMNS + 1}"
+            msg = f"expected {NUM_COLUMNS} whitespace-separated columns, found {len(tokens)}"
+            return InputError(path, lineno, field, msg)
+        for j, tok in enumerate(tokens):
+            try:
+                float(tok)
+            except ValueError:
+                return InputError(path, lineno, COLUMNS[j], f"not a number: {tok!r}")
+    return InputError(path, first_line, None, f"cannot parse this block of lines: {cause}")
+
+
+def _parse_block(block: bytes, n_newlines: int, path: Path, first_line: int) -> tuple[np.ndarray, np.ndarray]:
+    """Parse whole lines of text into a [n, 18] float64 array and the 1-based line number of each row."""
+    text = block.decode("latin-1")
+    if len(text) <= 4 * n_newlines + 64 and not text.strip():  # only a short or sparse block can be all blank
+        return np.zeros((0, NUM_COLUMNS)), np.zeros(0, dtype=np.int64)
+    try:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="loadtxt: input contained no data")
+            arr = np.loadtxt(io.StringIO(text), dtype=np.float64, comments=None, ndmin=2)
+    except ValueError as exc:
+        raise _block_error(text, path, first_line, exc) from None
+    if len(arr) == 0:
+        return np.zeros((0, NUM_COLUMNS)), np.zeros(0, dtype=np.int64)
+    if arr.shape[1] != NUM_COLUMNS:
+        raise _block_error(text, path, first_line, ValueError(f"{arr.shape[1]} columns"))
+    n_lines = n_newlines + (0 if text.endswith("\n") else 1)
+    if n_lines == len(arr):
+        lines = first_line + np.arange(len(arr), dtype=np.int64)
+    else:  # blank lines present: number the non-blank ones
+        lines = np.array([first_line + i for i, ln in enumerate(text.split("\n")) if ln.strip()], dtype=np.int64)
+    return arr, lines
+
+
+def _check_values(arr: np.ndarray, lines: np.ndarray, path: Path) -> None:
+    """Finite values everywhere; integral, in-range ids, lanes and classes."""
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        r, c = np.argwhere(bad)[0]
+        raise InputError(path, int(lines[r]), COLUMNS[c], f"not a finite number: {arr[r, c]}")
+    rules = (
+        (C_VEHICLE, 1, 2**31 - 1, "a positive integer vehicle id"),
+        (C_FRAME, 0, 2**31 - 1, "a non-negative integer frame id"),
+        (C_LANE, 1, 2**15 - 1, "a positive integer lane id"),
+        (C_CLASS, 1, 3, "1 (motorcycle), 2 (auto) or 3 (truck)"),
+    )
+    for c, lo, hi, what in rules:
+        v = arr[:, c]
+        bad = (v != np.floor(v)) | (v < lo) | (v > hi)
+        if bad.any():
+            r = int(np.flatnonzero(bad)[0])
+            raise InputError(path, int(lines[r]), COLUMNS[c], f"expected {what}, found {v[r]!r}")
+
+
+def read_table(path: Path, *, dataset_id: int | None = None, block_bytes: int = DEFAULT_BLOCK_BYTES) -> NgsimTable:
+    """Parse one raw NGSIM trajectory file, streaming it in byte blocks, and apply the protocol's data rules.
+
+    Args:
+        path: raw text file (18 columns, feet).
+        dataset_id: overrides the id taken from the stem (see :func:`dataset_ids`).
+        block_bytes: bytes of text parsed at once (the last line of a block is completed).
+
+    Returns:
+        The file's rows in metres, sorted by (vehicle, frame), with split, segment and sample annotations.
+
+    Raises:
+        InputError: missing or empty file, malformed line, duplicate (vehicle, frame).
+    """
+    path = Path(path)
+    if not path.exists():
+        raise InputError(path, None, None, "no such file")
+    if not path.is_file():
+        raise InputError(path, None, None, "not a file (expected an NGSIM trajectory text file)")
+    parts: list[tuple[np.ndarray, ...]] = []
+    first_line = 1
+    with path.open("rb") as fh:
+        while True:
+            block = fh.read(block_bytes)
+            if not block:
+                break
+            if not block.endswith(b"\n"):
+                block += fh.readline()
+            n_newlines = block.count(b"\n")
+            arr, lines = _parse_block(block, n_newlines, path, first_line)
+            first_line += n_newlines
+            if len(arr) == 0:
+                continue
+            _check_values(arr, lines, path)
+            parts.append((
+                arr[:, C_VEHICLE].astype(np.int64),
+                arr[:, C_FRAME].astype(np.int64),
+                arr[:, C_X] * FEET_TO_M,  # the one feet -> metres conversion
+                arr[:, C_Y] * FEET_TO_M,
+                arr[:, C_LANE].astype(np.int16),
+                arr[:, C_CLASS].astype(np.int16),
+                lines,
+            ))  # fmt: skip
+            del arr
+    if not parts:
+        raise InputError(path, None, None, "empty file: no trajectory rows")
+    vehicle, frame, x, y, lane, v_class, line = (np.concatenate(c) for c in zip(*parts, strict=True))
+    del parts
+
+    # Sort by (vehicle, frame) unless the file already is (NGSIM's files are), then reject duplicates.
+    dv, df = np.diff(vehicle), np.diff(frame)
+    if not np.all((dv > 0) | ((dv == 0) & (df > 0))):
+        order = np.lexsort((frame, vehicle))
+        vehicle, frame, x, y, lane, v_class, line = (a[order] for a in (vehicle, frame, x, y, lane, v_class, line))
+        dv, df = np.diff(vehicle), np.diff(frame)
+    dup = np.flatnonzero((dv == 0) & (df == 0))
+    if len(dup):
+        i = int(dup[0])
+        first, second = sorted((int(line[i]), int(line[i + 1])))
+        msg = f"duplicate row for vehicle {vehicle[i]} frame {frame[i]} (first on line {first})"
+        raise InputError(path, second, "Frame_ID", msg)
+
+    stem = path.stem
+    if stem.lower().startswith("us101"):
+        np.minimum(lane, US101_MAX_LANE, out=lane)
+    ds_id = dataset_ids([path])[path] if dataset_id is None else dataset_id
+
+    ul1, ul2 = split_bounds(int(vehicle.max()))
+    split = np.where(vehicle <= ul1, 0, np.where(vehicle <= ul2, 1, 2)).astype(np.int8)
+
+    # Contiguous segments: a new one wherever the vehicle changes or its frame does not advance by exactly 1.
+    start = np.ones(len(frame), dtype=bool)
+    start[1:] = (dv != 0) | (df != 1)
+    segment = np.cumsum(start) - 1
+    seg_first = np.flatnonzero(start)  # row of each segment's first frame
+    seg_last = np.append(seg_first[1:], len(frame)) - 1
+    pos_in_seg = np.arange(len(frame)) - seg_first[segment]
+    # Sample rule: the segment's 31st frame <= t (i.e. 30 frames of contiguous history) and its last frame > t + 1.
+    sample = (pos_in_seg >= HIST_FRAMES) & (frame[seg_last[segment]] > frame + 1)
+
+    return NgsimTable(path=path, name=stem, dataset_id=ds_id, vehicle=vehicle, frame=frame, x=x, y=y, lane=lane,
+                      v_class=v_class, line=line, split=split, segment=segment, sample=sample)  # fmt: skip
+
+
+def iter_recordings(
+    table: NgsimTable,
+    *,
+    splits: Sequence[str] = SPLITS,
+    chunk_frames: int = DEFAULT_CHUNK_FRAMES,
+) -> Iterator[LaneRecording]:
+    """Emit a table as parity-stream recordings, one per (split, parity, time chunk) that holds samples.
+
+    A chunk's samples are the sample rows whose frame lies in ``[f0, f0 + chunk_frames)``; its rows are every row of
+    the split and parity with a frame in ``[f0 - 30, f0 + chunk_frames + 50)``, which is all that those windows
+    read (history and context 30 frames back, future 50 ahead). Chunks without samples are not emitted.
+
+    Args:
+        table: one parsed file.
+        splits: which of ``SPLITS`` to emit.
+        chunk_frames: anchor frames per chunk (bounds memory; the samples do not depend on it).
+
+    Yields:
+        Recordings in split, parity, then time order.
+    """
+    if chunk_frames < 1:
+        raise ValueError(f"chunk_frames must be >= 1, got {chunk_frames}")
+    for name in splits:
+        if name not in SPLITS:
+            raise ValueError(f"unknown split {name!r}; expected one of {SPLITS}")
+    for code, name in enumerate(SPLITS):
+        if name not in splits:
+            continue
+        for parity in (0, 1):
+            sel = np.flatnonzero((table.split == code) & (table.frame % FRAME_STRIDE == parity))
+            frames = table.frame[sel]
+            samp = table.sample[sel]
+            if not samp.any():
+                continue
+            lo, hi = int(frames[samp].min()), int(frames[samp].max())
+            for f0 in range(lo, hi + 1, chunk_frames):
+                f1 = f0 + chunk_frames
+                is_anchor = samp & (frames >= f0) & (frames < f1)
+                if not is_anchor.any():
+                    continue
+                keep = (frames >= f0 - HIST_FRAMES) & (frames < f1 + FUT_FRAMES)
+                rows = sel[keep]
+                fr = table.frame[rows]
+                first_anchor = f0 + (parity - f0) % FRAME_STRIDE
+                yield LaneRecording(
+                    name=table.name,
+                    source=table.path,
+                    step=fr // FRAME_STRIDE,
+                    t=fr * FRAME_DT,
+                    track=table.vehicle[rows],
+                    raw_type=table.v_class[rows],
+                    x=table.x[rows],
+                    y=table.y[rows],
+                    targets=None,
+                    anchors=np.arange(first_anchor, f1, FRAME_STRIDE, dtype=np.int64) // FRAME_STRIDE,
+                    frame=fr,
+                    lane=table.lane[rows],
+                    segment=table.segment[rows],
+                    sample=is_anchor[keep],
+                    split=name,
+                    dataset_id=table.dataset_id,
+                    parity=parity,
+                )
+
+
+def read_ngsim(
+    raw: Path,
+    *,
+    splits: Sequence[str] = SPLITS,
+    chunk_frames: int = DEFAULT_CHUNK_FRAMES,
+    block_bytes: int = DEFAULT_BLOCK_BYTES,
+) -> Iterator[LaneRecording]:
+    """Read a raw NGSIM file or directory, one file in memory at a time, as parity-stream recordings.
+
+    Args:
+        raw: one trajectory file, or a directory of them (``*.txt``, sorted by name).
+        splits: which splits to emit.
+        chunk_frames: anchor frames per emitted recording.
+        block_bytes: bytes of text parsed at once.
+
+    Yields:
+        :class:`LaneRecording` s, file by file (see :func:`iter_recordings`).
+
+    Raises:
+        InputError: on any malformed, empty or missing input.
+    """
+    files = list_files(Path(raw))
+    ids = dataset_ids(files)
+    for path in files:
+        table = read_table(path, dataset_id=ids[path], block_bytes=block_bytes)
+        yield from iter_recordings(table, splits=splits, chunk_frames=chunk_frames)
+        del table
