@@ -1,2 +1,3 @@
 """ust-bench: UST trajectory prediction benchmark."""
+
 __version__ = "0.1.0"

@@ -16,7 +16,6 @@ from rich.table import Table
 
 from ust_bench import paths
 from ust_bench.data.datamodule import DATAMODULES
-from ust_bench.data.windows import WindowParams
 from ust_bench.errors import InputError
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="UST trajectory-prediction benchmark.")
@@ -82,10 +81,7 @@ def make_datamodule(
     cache: Path | None = None,
 ):
     cls = DATAMODULES[dataset]
-    params = WindowParams(
-        context_range=cls.spec.context_range if context_range is None else context_range,
-        align_heading=align_heading,
-    )
+    params = cls.make_params(context_range, align_heading)
     return cls(
         raw=_raw_arg(raw) if raw else None,
         data_dir=data,
@@ -322,7 +318,7 @@ def eval_cmd(
         values, count = evaluate(model, dm.loader(split, batch_size=batch_size), names)
     except (InputError, FileNotFoundError, KeyError, ValueError) as e:
         fail(str(e))
-    result = _shape_metrics(values)
+    result = _shape_metrics(values, spec)
     if record:
         append_record(
             {
@@ -354,9 +350,19 @@ def _short_label(raw: list[Path] | None, data: Path | None) -> str:
     return data.name if data else "?"
 
 
-def _shape_metrics(values: dict) -> dict:
-    """Lower-case keys; per-class ADE/FDE grouped as in ``score --json``."""
+def _shape_metrics(values: dict, spec) -> dict:
+    """Lower-case keys as ``score --json`` prints them: per-class ADE/FDE grouped (ApolloScape), ``k`` beside the
+    best-of-K metrics (Argoverse), RMSE at whole seconds (NGSIM)."""
+    from ust_bench.metrics import DEFAULT_K
+
     shaped: dict = {}
+    values = dict(values)
+    if "rmse" in values:
+        per_step = values.pop("rmse")
+        secs = {round((i + 1) * spec.dt, 6): v for i, v in enumerate(per_step)}
+        shaped["rmse"] = {f"{int(s)}s": v for s, v in secs.items() if float(s).is_integer()}
+    if any(k.startswith("min_") or k == "miss_rate" for k in values):
+        shaped["k"] = DEFAULT_K
     for k, v in values.items():
         for prefix in ("ade_", "fde_"):
             if k.startswith(prefix):

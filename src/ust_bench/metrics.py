@@ -715,6 +715,11 @@ def _named_params(factory: Callable[..., Metric]) -> set[str]:
     return {p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
 
 
+def metric_kwargs(names: Iterable[str], fut_steps: int) -> dict[str, Any]:
+    """The constructor keywords a set of registry names needs from the dataset (``fut_steps`` for ``rmse``)."""
+    return {"fut_steps": fut_steps} if "rmse" in set(names) else {}
+
+
 def build_metrics(names: Iterable[str], **kw: Any) -> MetricCollection:
     """Build a ``MetricCollection`` keyed by registry name.
 

@@ -1,0 +1,42 @@
+"""Decoder registry (paper section III-C): name -> class, all following :mod:`ust_bench.models.decoders.base`.
+
+A new decoder (e.g. the centerline decoder of the Argoverse issue) is one file plus one entry here; the
+parametrised tests in ``tests/test_decoders.py`` then cover it with no new test code.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Final
+
+from ust_bench.models.decoders.base import Decoder, Prediction
+from ust_bench.models.decoders.lstm import LSTMDecoder
+from ust_bench.models.decoders.variety import VarietyDecoder
+
+DECODERS: Final[dict[str, type[Decoder]]] = {
+    "lstm": LSTMDecoder,  # deterministic, K = 1, masked L2
+    "variety": VarietyDecoder,  # noise-injected, K samples, best-of-K loss
+}
+
+
+def build_decoder(name: str, context_dim: int, hist_steps: int, fut_steps: int, **kw: Any) -> Decoder:
+    """Instantiate a registered decoder.
+
+    Args:
+        name: a key of :data:`DECODERS`.
+        context_dim: D, encoder context width.
+        hist_steps: Th.
+        fut_steps: Tf.
+        **kw: the decoder's own hyper-parameters.
+
+    Returns:
+        The decoder.
+
+    Raises:
+        ValueError: for an unknown name, listing the valid ones.
+    """
+    if name not in DECODERS:
+        raise ValueError(f"unknown decoder {name!r}; valid decoders: {sorted(DECODERS)}")
+    return DECODERS[name](context_dim, hist_steps, fut_steps, **kw)
+
+
+__all__ = ["DECODERS", "Decoder", "LSTMDecoder", "Prediction", "VarietyDecoder", "build_decoder"]

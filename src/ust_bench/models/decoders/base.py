@@ -1,0 +1,116 @@
+"""The decoder contract (paper section III-C, "Future Trajectory Decoder").
+
+The paper argues that with a good spatio-temporal context "off-the-shelf decoders" suffice, so decoders are
+interchangeable behind one contract:
+
+- constructor ``(context_dim, hist_steps, fut_steps, **kw)``: flat primitive hyper-parameters only, so a
+  LightningModule can ``save_hyperparameters()`` them;
+- ``forward(context [B, D], batch, **extra) -> Prediction``; ``extra`` carries inputs that only some decoders
+  need (a future map-based decoder gets its per-sample candidate lane frames, e.g. ``lanes [B, L, S, 2]``, this
+  way, or reads them from a batch subclass), and decoders ignore keys they do not use;
+- ``loss(pred, batch, weight [B] | None) -> scalar`` with the decoder's own training criterion;
+- ``num_modes``: K, the number of trajectories per sample.
+
+Every trajectory is in the target frame, in metres, for the ``fut_steps`` steps after the last history step.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import nn
+
+from ust_bench.data.batch import Batch
+from ust_bench.models.layers import last_observed_state
+
+
+@dataclass
+class Prediction:
+    """What every decoder and baseline returns.
+
+    Attributes:
+        traj: [B, K, Tf, 2] predicted positions (m, target frame); K = 1 for deterministic models.
+        prob: [B, K] mode probabilities summing to 1, or None when the modes are unranked (deterministic models,
+            or equally likely samples of a stochastic decoder; metrics that need one treat None as uniform).
+    """
+
+    traj: torch.Tensor
+    prob: torch.Tensor | None = None
+
+    def __post_init__(self) -> None:
+        if self.traj.dim() != 4 or self.traj.shape[-1] != 2:
+            raise ValueError(f"Prediction.traj must be [B, K, Tf, 2], got {list(self.traj.shape)}")
+        if self.prob is not None and self.prob.shape != self.traj.shape[:2]:
+            want, got = list(self.traj.shape[:2]), list(self.prob.shape)
+            raise ValueError(f"Prediction.prob must be [B, K] = {want}, got {got}")
+
+    @property
+    def num_modes(self) -> int:
+        return int(self.traj.shape[1])
+
+
+#: Width of :func:`target_state`: last position (2), last per-step velocity (2), has-velocity flag (1).
+STATE_DIM = 5
+
+
+def target_state(batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
+    """The target's own last state, which decoders condition on next to the pooled context.
+
+    Args:
+        batch: uses ``hist [B, Th, 2]`` and ``hist_mask [B, Th]``.
+
+    Returns:
+        state: [B, STATE_DIM] ``(x, y, vx, vy, has_vel)`` with velocity in m/step from the last two observed
+        points; last_pos: [B, 2] last observed position (m), the origin the decoders' displacements start from.
+    """
+    last_pos, vel, _, has_vel = last_observed_state(batch.hist, batch.hist_mask)  # [B, 2], [B, 2], _, [B]
+    state = torch.cat([last_pos, vel, has_vel.unsqueeze(1).to(last_pos.dtype)], dim=1)  # [B, 5]
+    return state, last_pos
+
+
+class Decoder(nn.Module, ABC):
+    """Base class of the registry's decoders.
+
+    Args:
+        context_dim: D, width of the encoder context.
+        hist_steps: Th, observed steps.
+        fut_steps: Tf, predicted steps.
+    """
+
+    #: K, trajectories per sample.
+    num_modes: int = 1
+
+    def __init__(self, context_dim: int, hist_steps: int, fut_steps: int) -> None:
+        super().__init__()
+        self.context_dim = context_dim
+        self.hist_steps = hist_steps
+        self.fut_steps = fut_steps
+
+    @abstractmethod
+    def forward(self, context: torch.Tensor, batch: Batch, **extra: Any) -> Prediction:
+        """Decode.
+
+        Args:
+            context: [B, D] encoder output.
+            batch: the batch the context was computed from (target history, masks).
+            **extra: decoder-specific inputs; unused keys are ignored.
+
+        Returns:
+            The prediction, ``traj [B, K, Tf, 2]``.
+        """
+
+    @abstractmethod
+    def loss(self, pred: Prediction, batch: Batch, weight: torch.Tensor | None = None) -> torch.Tensor:
+        """Training criterion.
+
+        Args:
+            pred: this decoder's output on ``batch``.
+            batch: ground truth ``fut [B, Tf, 2]`` and ``fut_mask [B, Tf]``.
+            weight: [B] per-sample weights (e.g. per agent type), or None.
+
+        Returns:
+            Scalar loss.
+        """

@@ -1,0 +1,230 @@
+"""The UST spatio-temporal set encoder (paper section III-B, Alg. 1 "STPooling").
+
+Every observed (agent, step) of a sample is one point ``{x, y, vx, vy, t, type, id}`` (section III-A). The
+encoder embeds each point with an MLP of Linear -> BatchNorm -> ReLU blocks, max-pools the embeddings of a sample
+into a global context, then *refines*: it concatenates the context to every point and embeds and pools again
+(Alg. 1 has two stages; the paper finds more than two refinements saturate, Fig. 6).
+
+Faithful defaults: 2 layers of width 128 per stage, 2 stages, and, as in Alg. 1 (``cat((context2, x))``), the
+second stage concatenates the context to the point's *input* features. Section IV-C's input is "2D location,
+velocity, discrete time, and ID" plus the agent type on ApolloScape, i.e. ``features="xy,t,v,type,id"``.
+
+Two exact rewrites make it fast (both tested against the naive form, which is kept as ``naive=True``):
+
+- points stay **packed** ``[P, F]`` and are pooled with a segment max, so BatchNorm sees real points only and no
+  compute is spent on padding;
+- the refinement's first Linear ``W [ctx; p]`` is computed as ``Wc ctx`` once per sample (gathered to its points)
+  plus ``Wp p`` per point; with ``refine_input="points"`` all per-point products with the input features (the
+  first stage's first Linear and every ``Wp``) are one fused matmul.
+
+Levers against the over-fitting measured on ApolloScape (/work/shared/EXPERIMENTS.md), all off by default so the
+default is the paper's model: ``target_branch`` (the target's own points embedded and pooled separately and
+concatenated to the context, so 90 neighbour points cannot drown its motion), ``id_weight`` (scales the
+``is_target`` feature), ``context_dropout``, ``width``, ``n_layers``, ``iterations`` and ``features``.
+"""
+
+from __future__ import annotations
+
+from typing import Final
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ust_bench.data.batch import Batch
+from ust_bench.data.schema import F_HAS_VEL, F_IS_TARGET, F_T, F_TYPE, F_VX, F_VY, F_X, F_Y, NUM_POINT_FIELDS
+from ust_bench.data.spec import NUM_AGENT_TYPES
+from ust_bench.models.layers import PointMLP, masked_max, pad_points, segment_lengths, segment_max
+
+#: Feature groups of the paper's input-representation ablation, and the input columns each one adds.
+#: ``v`` carries ``has_vel`` with the velocity: a zero velocity is otherwise ambiguous (still vs. unknown).
+FEATURE_GROUPS: Final[dict[str, int]] = {"xy": 2, "t": 1, "v": 3, "type": NUM_AGENT_TYPES, "id": 1}
+DEFAULT_FEATURES: Final[str] = "xy,t,v,type,id"
+REFINE_INPUTS: Final[tuple[str, ...]] = ("points", "embedding")
+
+
+def parse_features(features: str) -> tuple[str, ...]:
+    """Parse a comma-separated feature-group list such as ``"xy,t,v"``.
+
+    Args:
+        features: groups from :data:`FEATURE_GROUPS`; ``xy`` is required (a point must have a position).
+
+    Returns:
+        The groups in canonical order.
+
+    Raises:
+        ValueError: on an unknown or missing group.
+    """
+    groups = {g.strip() for g in features.split(",") if g.strip()}
+    unknown = groups - FEATURE_GROUPS.keys()
+    if unknown:
+        raise ValueError(f"unknown feature group(s) {sorted(unknown)} in {features!r}; valid: {list(FEATURE_GROUPS)}")
+    if "xy" not in groups:
+        raise ValueError(f"features {features!r} must include 'xy' (valid groups: {list(FEATURE_GROUPS)})")
+    return tuple(g for g in FEATURE_GROUPS if g in groups)
+
+
+class USTEncoder(nn.Module):
+    """Spatio-temporal point-set encoder: packed points -> one context vector per sample.
+
+    Args:
+        features: comma-separated input groups (:data:`FEATURE_GROUPS`): ``xy`` position (m), ``t`` time relative
+            to now (s), ``v`` velocity (m/s) with its ``has_vel`` flag, ``type`` one-hot agent type, ``id`` the
+            is-target flag.
+        width: D, width of every embedding layer (paper: 128).
+        n_layers: Linear-BatchNorm-ReLU blocks per stage (paper: 2).
+        iterations: embed-and-pool stages; 1 is the plain pool, 2 the paper's one refinement.
+        refine_input: what the context is concatenated to in a refinement stage: ``"points"`` the input features
+            (Alg. 1) or ``"embedding"`` the previous stage's per-point embedding.
+        target_branch: also embed the target's own points (``is_target == 1``) with a separate MLP, max-pool them
+            and concatenate the result to the context.
+        target_width: width of the target branch (default: ``width``).
+        context_dropout: dropout probability on the output context (training only).
+        id_weight: multiplier of the ``is_target`` feature (1 is the paper's binary id).
+        naive: run the padded reference (masked BatchNorm, masked max, explicit concatenation) instead of the
+            packed, factored form. Same parameters and same results; slower. For tests and benchmarks.
+    """
+
+    def __init__(
+        self,
+        features: str = DEFAULT_FEATURES,
+        width: int = 128,
+        n_layers: int = 2,
+        iterations: int = 2,
+        refine_input: str = "points",
+        target_branch: bool = False,
+        target_width: int | None = None,
+        context_dropout: float = 0.0,
+        id_weight: float = 1.0,
+        naive: bool = False,
+    ) -> None:
+        super().__init__()
+        if iterations < 1:
+            raise ValueError(f"iterations must be >= 1, got {iterations}")
+        if refine_input not in REFINE_INPUTS:
+            raise ValueError(f"refine_input must be one of {REFINE_INPUTS}, got {refine_input!r}")
+        if not 0.0 <= context_dropout < 1.0:
+            raise ValueError(f"context_dropout must be in [0, 1), got {context_dropout}")
+        self.features = parse_features(features)
+        self.in_dim = sum(FEATURE_GROUPS[g] for g in self.features)
+        self.width = width
+        self.iterations = iterations
+        self.refine_input = refine_input
+        self.id_weight = id_weight
+        self.naive = naive
+        self.stem = PointMLP(self.in_dim, width, n_layers)
+        refine_in = self.in_dim if refine_input == "points" else width
+        # Each refinement's first Linear is the paper's concat layer W over [context; point], stored whole so the
+        # naive path can use it as written; the fast path slices it into Wc = W[:, :D] and Wp = W[:, D:].
+        self.refine = nn.ModuleList(PointMLP(width + refine_in, width, n_layers) for _ in range(iterations - 1))
+        t_width = (target_width or width) if target_branch else 0
+        self.target_mlp = PointMLP(self.in_dim, t_width, n_layers) if target_branch else None
+        self.dropout = nn.Dropout(context_dropout)
+        self.out_dim = width + t_width
+
+    def point_features(self, points: torch.Tensor) -> torch.Tensor:
+        """Select and encode the input columns of packed points.
+
+        Args:
+            points: [P, NUM_POINT_FIELDS] fields ``schema.POINT_FIELDS``.
+
+        Returns:
+            [P, in_dim] float features.
+        """
+        if points.dim() != 2 or points.shape[1] != NUM_POINT_FIELDS:
+            raise ValueError(f"points must be [P, {NUM_POINT_FIELDS}], got {list(points.shape)}")
+        cols: list[torch.Tensor] = []
+        for g in self.features:
+            if g == "xy":
+                cols.append(points[:, [F_X, F_Y]])
+            elif g == "t":
+                cols.append(points[:, [F_T]])
+            elif g == "v":
+                cols.append(points[:, [F_VX, F_VY, F_HAS_VEL]])
+            elif g == "type":
+                cols.append(F.one_hot(points[:, F_TYPE].long(), NUM_AGENT_TYPES).to(points.dtype))
+            else:  # "id"
+                cols.append(points[:, [F_IS_TARGET]] * self.id_weight)
+        return torch.cat(cols, dim=1)  # [P, in_dim]
+
+    def forward(self, batch: Batch) -> torch.Tensor:
+        """Encode a batch.
+
+        Args:
+            batch: packed points with a sorted ``point_sample``.
+
+        Returns:
+            [B, out_dim] context per sample.
+        """
+        return self.encode(batch.points, batch.point_sample, batch.batch_size)
+
+    def encode(self, points: torch.Tensor, point_sample: torch.Tensor, num_samples: int) -> torch.Tensor:
+        """Encode packed points.
+
+        Args:
+            points: [P, NUM_POINT_FIELDS] packed points.
+            point_sample: [P] int64 sample index, sorted ascending.
+            num_samples: B.
+
+        Returns:
+            [B, out_dim] context per sample.
+
+        Raises:
+            ValueError: on wrongly shaped points or an unsorted ``point_sample``.
+        """
+        if point_sample.shape != points.shape[:1]:
+            raise ValueError(f"point_sample must be [P] = {[points.shape[0]]}, got {list(point_sample.shape)}")
+        checking = not torch.compiler.is_compiling()  # a data-dependent check would break a compiled graph
+        if checking and point_sample.numel() > 1 and bool((point_sample[1:] < point_sample[:-1]).any()):
+            raise ValueError("point_sample must be sorted ascending (points grouped by sample)")
+        x = self.point_features(points)  # [P, F]
+        run = self._scene_naive if self.naive else self._scene_packed
+        ctx = run(x, point_sample, num_samples)  # [B, D]
+        if self.target_mlp is not None:
+            own = points[:, F_IS_TARGET] > 0.5  # [P]
+            run_t = self._target_naive if self.naive else self._target_packed
+            ctx = torch.cat([ctx, run_t(x[own], point_sample[own], num_samples)], dim=1)  # [B, out_dim]
+        return self.dropout(ctx)
+
+    # The packed, factored model; features are held feature-major, [D, P] (see layers.py).
+    def _scene_packed(self, x: torch.Tensor, point_sample: torch.Tensor, num_samples: int) -> torch.Tensor:
+        lengths = segment_lengths(point_sample, num_samples)  # [B]
+        d = self.width
+        xt = x.t()  # [F, P]
+        first = self.stem.linears[0]
+        if self.refine_input == "points" and len(self.refine) > 0:
+            # One matmul for every per-point product with the input features: [W0; Wp_1; ...; Wp_n].
+            w = torch.cat([first.weight] + [r.linears[0].weight[:, d:] for r in self.refine], dim=0)  # [nD, F]
+            pre = (w @ xt).split(d, dim=0)  # iterations x [D, P]
+        else:
+            pre = (first.weight @ xt,)  # [D, P]
+        h = self.stem(pre[0], skip_first_linear=True)  # [D, P]
+        ctx = segment_max(h, lengths)  # [D, B]
+        for i, mlp in enumerate(self.refine):
+            w = mlp.linears[0].weight  # [D, D + F_or_D], the concat layer
+            from_ctx = w[:, :d] @ ctx  # [D, B]  Wc ctx, once per sample
+            from_point = pre[i + 1] if self.refine_input == "points" else w[:, d:] @ h  # [D, P]  Wp x (or Wp h)
+            h = mlp(from_point + from_ctx.index_select(1, point_sample), skip_first_linear=True)  # [D, P]
+            ctx = segment_max(h, lengths)  # [D, B]
+        return ctx.t()  # [B, D]
+
+    def _target_packed(self, x: torch.Tensor, point_sample: torch.Tensor, num_samples: int) -> torch.Tensor:
+        assert self.target_mlp is not None
+        return segment_max(self.target_mlp(x.t()), segment_lengths(point_sample, num_samples)).t()  # [B, Dt]
+
+    # The naive reference: padded points, masked BatchNorm and max, the concat layer applied as written.
+    def _scene_naive(self, x: torch.Tensor, point_sample: torch.Tensor, num_samples: int) -> torch.Tensor:
+        xp, mask = pad_points(x, point_sample, num_samples)  # [B, Pmax, F], [B, Pmax]
+        h = self.stem.forward_padded(xp, mask)  # [B, Pmax, D]
+        ctx = masked_max(h, mask)  # [B, D]
+        for mlp in self.refine:
+            per_point = xp if self.refine_input == "points" else h  # [B, Pmax, F or D]
+            tiled = ctx.unsqueeze(1).expand(-1, xp.shape[1], -1)  # [B, Pmax, D]
+            h = mlp.forward_padded(torch.cat([tiled, per_point], dim=2), mask)  # [B, Pmax, D]
+            ctx = masked_max(h, mask)  # [B, D]
+        return ctx
+
+    def _target_naive(self, x: torch.Tensor, point_sample: torch.Tensor, num_samples: int) -> torch.Tensor:
+        assert self.target_mlp is not None
+        xp, mask = pad_points(x, point_sample, num_samples)  # [B, Pmax_t, F], [B, Pmax_t]
+        return masked_max(self.target_mlp.forward_padded(xp, mask), mask)  # [B, Dt]

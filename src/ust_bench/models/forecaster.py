@@ -1,0 +1,188 @@
+"""The one LightningModule: UST (or a trainable baseline) + loss + one MetricCollection per stage.
+
+Hyper-parameters are flat primitives saved with ``save_hyperparameters()``, so ``Forecaster.load_from_checkpoint
+(path)`` rebuilds the whole model with nothing else. The optimiser follows the paper's implementation details
+(section IV-B): Adam, lr 3e-4, weight decay 1e-4 (applied, as in nanoGPT, only to weight matrices), batch 128, 50
+epochs.
+
+This is the only module of ``models/`` that imports Lightning; it imports no dataset reader.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import lightning as L
+import torch
+
+from ust_bench.data.batch import Batch
+from ust_bench.data.spec import NUM_AGENT_TYPES
+from ust_bench.metrics import build_metrics, metric_kwargs
+from ust_bench.models.baselines import BASELINES
+from ust_bench.models.decoders.base import Prediction
+from ust_bench.models.ust import build_ust
+
+#: Networks the module can train: UST itself, or a trainable baseline of ``BASELINES``.
+NETWORKS: tuple[str, ...] = ("ust", *(k for k, v in BASELINES.items() if v.trainable))
+
+
+def parse_type_weights(spec: str) -> list[float]:
+    """Per-AgentType loss weights from ``"w0,w1,...,w5"`` (empty: all 1)."""
+    if not spec:
+        return [1.0] * NUM_AGENT_TYPES
+    values = [float(v) for v in spec.split(",")]
+    if len(values) != NUM_AGENT_TYPES or any(v < 0 or not math.isfinite(v) for v in values):
+        raise ValueError(f"type_weights needs {NUM_AGENT_TYPES} non-negative numbers, got {spec!r}")
+    return values
+
+
+class Forecaster(L.LightningModule):
+    """Trains and evaluates one trajectory predictor.
+
+    Args:
+        hist_steps: Th of the dataset.
+        fut_steps: Tf of the dataset.
+        network: ``"ust"`` or a trainable baseline name (``"lstm"``).
+        decoder: UST decoder, a key of ``DECODERS``.
+        features: encoder input groups (``"xy,t,v,type,id"``; the ablation drops groups).
+        width: encoder width D (paper: 128).
+        n_layers: Linear-BN-ReLU blocks per stage (paper: 2).
+        iterations: embed-and-pool stages (paper: 2).
+        target_branch: pool the target's own points separately too (EXPERIMENTS.md lever).
+        context_dropout: dropout on the pooled context.
+        id_weight: scale of the is_target feature.
+        hidden: decoder LSTM hidden size (paper: 128).
+        dec_dropout: dropout on the decoder input.
+        num_modes: K of the stochastic decoders.
+        noise_dim: noise width of the variety decoder.
+        noise_scale: std of the injected noise.
+        lr: Adam learning rate (paper: 3e-4).
+        weight_decay: L2 on weight matrices (paper: 1e-4).
+        max_epochs: length of the schedule (paper: 50).
+        schedule: ``"constant"`` (the paper) or ``"cosine"``.
+        type_weights: per-AgentType loss weights ``"w0,...,w5"``; see :func:`parse_type_weights`.
+        metrics: comma-separated keys of ``metrics.METRICS`` logged per stage.
+        primary_metric: the key whose validation value selects checkpoints.
+        dataset: name of the dataset it was trained on (recorded for results).
+        context_range: windowing range of the training data (m), recorded so eval/predict window alike.
+        align_heading: whether the training data was heading-aligned, recorded likewise.
+    """
+
+    def __init__(
+        self,
+        hist_steps: int,
+        fut_steps: int,
+        network: str = "ust",
+        decoder: str = "lstm",
+        features: str = "xy,t,v,type,id",
+        width: int = 128,
+        n_layers: int = 2,
+        iterations: int = 2,
+        target_branch: bool = False,
+        context_dropout: float = 0.0,
+        id_weight: float = 1.0,
+        hidden: int = 128,
+        dec_dropout: float = 0.0,
+        num_modes: int = 6,
+        noise_dim: int = 16,
+        noise_scale: float = 1.0,
+        lr: float = 3e-4,
+        weight_decay: float = 1e-4,
+        max_epochs: int = 50,
+        schedule: str = "constant",
+        type_weights: str = "",
+        metrics: str = "ade,fde",
+        primary_metric: str = "ade",
+        dataset: str = "",
+        context_range: float = 0.0,
+        align_heading: bool = False,
+    ) -> None:
+        super().__init__()
+        self.save_hyperparameters()
+        if network == "ust":
+            dec_kw: dict[str, Any] = {"hidden": hidden, "dropout": dec_dropout}
+            if decoder != "lstm":
+                dec_kw |= {"num_modes": num_modes, "noise_dim": noise_dim, "noise_scale": noise_scale}
+            self.net = build_ust(
+                hist_steps,
+                fut_steps,
+                decoder=decoder,
+                encoder_kw={
+                    "features": features,
+                    "width": width,
+                    "n_layers": n_layers,
+                    "iterations": iterations,
+                    "target_branch": target_branch,
+                    "context_dropout": context_dropout,
+                    "id_weight": id_weight,
+                },
+                decoder_kw=dec_kw,
+            )
+        elif network in NETWORKS:
+            self.net = BASELINES[network](hist_steps, fut_steps, hidden=hidden, dropout=dec_dropout)
+        else:
+            raise ValueError(f"unknown network {network!r}; valid: {list(NETWORKS)}")
+        if schedule not in ("constant", "cosine"):
+            raise ValueError(f"schedule must be 'constant' or 'cosine', got {schedule!r}")
+        self.register_buffer("type_weight", torch.tensor(parse_type_weights(type_weights)), persistent=False)
+        names = [m for m in metrics.split(",") if m]
+        base = build_metrics(names, **metric_kwargs(names, fut_steps))
+        self.train_metrics = base.clone(prefix="train/")
+        self.val_metrics = base.clone(prefix="val/")
+        self.test_metrics = base.clone(prefix="test/")
+
+    def forward(self, batch: Batch) -> Prediction:
+        return self.net(batch)
+
+    def _shared_step(self, batch: Batch, stage: str) -> torch.Tensor:
+        pred = self.net(batch)
+        weight = self.type_weight[batch.agent_type]  # [B]
+        loss = self.net.loss(pred, batch, weight)
+        metrics = {"train": self.train_metrics, "val": self.val_metrics, "test": self.test_metrics}[stage]
+        metrics.update(pred.traj.detach(), batch.fut, batch.fut_mask, agent_type=batch.agent_type, prob=pred.prob)
+        bs = batch.batch_size
+        self.log(f"{stage}/loss", loss, batch_size=bs, on_step=stage == "train", on_epoch=True, sync_dist=True)
+        return loss
+
+    def training_step(self, batch: Batch, batch_idx: int) -> torch.Tensor:
+        return self._shared_step(batch, "train")
+
+    def validation_step(self, batch: Batch, batch_idx: int) -> None:
+        self._shared_step(batch, "val")
+
+    def test_step(self, batch: Batch, batch_idx: int) -> None:
+        self._shared_step(batch, "test")
+
+    def _log_metrics(self, stage: str) -> None:
+        metrics = {"train": self.train_metrics, "val": self.val_metrics, "test": self.test_metrics}[stage]
+        values = metrics.compute()  # torchmetrics syncs sum states across ranks here
+        flat: dict[str, torch.Tensor] = {}
+        for k, v in values.items():
+            if v.dim() == 0:
+                flat[k] = v.float()
+            else:  # a per-step vector (NGSIM RMSE): one entry per step, 1-based
+                flat |= {f"{k}_{i + 1}": x.float() for i, x in enumerate(v)}
+        self.log_dict(flat, sync_dist=False)
+        metrics.reset()
+
+    def on_train_epoch_end(self) -> None:
+        self._log_metrics("train")
+
+    def on_validation_epoch_end(self) -> None:
+        self._log_metrics("val")
+
+    def on_test_epoch_end(self) -> None:
+        self._log_metrics("test")
+
+    def configure_optimizers(self) -> Any:
+        hp = self.hparams
+        decay = [p for p in self.parameters() if p.requires_grad and p.dim() >= 2]
+        no_decay = [p for p in self.parameters() if p.requires_grad and p.dim() < 2]
+        opt = torch.optim.Adam(
+            [{"params": decay, "weight_decay": hp.weight_decay}, {"params": no_decay, "weight_decay": 0.0}], lr=hp.lr
+        )
+        if hp.schedule == "constant":
+            return opt
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(hp.max_epochs, 1), eta_min=hp.lr * 0.05)
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "epoch"}}

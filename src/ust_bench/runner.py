@@ -1,0 +1,254 @@
+"""Library entry points behind the CLI: train, evaluate and predict. The CLI only parses and renders."""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import torch
+from lightning.pytorch.callbacks import ModelCheckpoint, RichProgressBar
+from lightning.pytorch.loggers import CSVLogger
+
+from ust_bench.data.batch import Batch
+from ust_bench.data.datamodule import PointSetDataModule
+from ust_bench.metrics import build_metrics, metric_kwargs
+from ust_bench.models.baselines import BASELINES, build_baseline
+from ust_bench.models.decoders.base import Prediction
+from ust_bench.models.forecaster import Forecaster
+
+
+@dataclass
+class TrainResult:
+    best: Path
+    last: Path
+    run_dir: Path
+    best_score: float | None
+    seconds: float
+
+
+def _loggers(run_dir: Path) -> list[Any]:
+    loggers: list[Any] = [CSVLogger(run_dir, name="logs", version="")]
+    try:
+        import tensorboard  # noqa: F401
+        from lightning.pytorch.loggers import TensorBoardLogger
+
+        loggers.append(TensorBoardLogger(run_dir, name="tb", version=""))
+    except ImportError:
+        pass
+    return loggers
+
+
+def train(
+    dm: PointSetDataModule,
+    run_dir: Path,
+    *,
+    epochs: int = 50,
+    seed: int = 0,
+    resume: bool = False,
+    devices: int | str = 1,
+    num_nodes: int = 1,
+    strategy: str = "auto",
+    accelerator: str = "cpu",
+    progress: bool = True,
+    limit_train_batches: int | float | None = None,
+    model_kw: dict[str, Any] | None = None,
+) -> TrainResult:
+    """Train a Forecaster on a datamodule; checkpoints (best and last) go to ``run_dir/checkpoints``.
+
+    Args:
+        dm: the data (prepared or raw).
+        run_dir: the run directory (checkpoints, CSV logs, ``run.json``).
+        epochs: max epochs (paper: 50).
+        seed: seeds torch, numpy and Python, and the data order; CPU runs are reproducible.
+        resume: continue from ``run_dir/checkpoints/last.ckpt``.
+        devices, num_nodes, strategy, accelerator: passed to ``lightning.Trainer`` (DDP on a cluster).
+        progress: show a rich progress bar.
+        limit_train_batches: passed to the Trainer (for quick runs).
+        model_kw: Forecaster hyper-parameters.
+    """
+    t0 = time.perf_counter()
+    L.seed_everything(seed, workers=True, verbose=False)
+    spec = dm.spec
+    kw = {
+        "metrics": ",".join(spec.metrics),
+        "primary_metric": spec.primary_metric,
+        "dataset": spec.name,
+        "max_epochs": epochs,
+    } | (model_kw or {})
+    ckpt_dir = run_dir / "checkpoints"
+    last = ckpt_dir / "last.ckpt"
+    if resume and not last.is_file():
+        raise FileNotFoundError(f"--resume: no {last} to resume from")
+    if not resume and last.is_file():
+        raise FileExistsError(f"{run_dir} already holds a run; pass --resume to continue it or choose another --out")
+    model = Forecaster(spec.hist_steps, spec.fut_steps, **kw)
+    monitor = f"val/{kw['primary_metric']}"
+    checkpoint = ModelCheckpoint(
+        dirpath=ckpt_dir, filename="best", monitor=monitor, mode="min", save_last=True, save_top_k=1
+    )
+    callbacks: list[Any] = [checkpoint]
+    if progress:
+        callbacks.append(RichProgressBar())
+    trainer = L.Trainer(
+        max_epochs=epochs,
+        accelerator=accelerator,
+        devices=devices,
+        num_nodes=num_nodes,
+        strategy=strategy,
+        callbacks=callbacks,
+        logger=_loggers(run_dir),
+        use_distributed_sampler=False,  # the datamodule shards itself, never repeating an evaluation sample
+        deterministic=True,
+        enable_progress_bar=progress,
+        enable_model_summary=False,
+        log_every_n_steps=20,
+        limit_train_batches=limit_train_batches,
+        num_sanity_val_steps=0,
+    )
+    run_dir.mkdir(parents=True, exist_ok=True)
+    trainer.fit(model, datamodule=dm, ckpt_path=str(last) if resume else None)
+    seconds = time.perf_counter() - t0
+    best = Path(checkpoint.best_model_path) if checkpoint.best_model_path else last
+    score = checkpoint.best_model_score
+    if trainer.is_global_zero:
+        info = {
+            "dataset": spec.name,
+            "data": str(dm.resolve_dir()),
+            "epochs": epochs,
+            "seed": seed,
+            "hparams": dict(model.hparams),
+            "best": str(best),
+            "best_score": None if score is None else float(score),
+            "monitor": monitor,
+            "seconds": round(seconds, 1),
+        }
+        (run_dir / "run.json").write_text(json.dumps(info, indent=2, default=str))
+    return TrainResult(best, last, run_dir, None if score is None else float(score), seconds)
+
+
+def load_predictor(
+    checkpoint: Path | None, baseline: str | None, hist_steps: int, fut_steps: int
+) -> tuple[torch.nn.Module, str, dict[str, Any]]:
+    """A model mapping Batch -> Prediction, its display name and its description."""
+    if checkpoint is not None:
+        model = Forecaster.load_from_checkpoint(str(checkpoint), map_location="cpu")
+        hp = dict(model.hparams)
+        name = "UST" if hp["network"] == "ust" else hp["network"].upper()
+        if hp["network"] == "ust" and hp["decoder"] != "lstm":
+            name += f"-{hp['decoder']}"
+        model.eval()
+        return model.net, name, {"checkpoint": str(checkpoint), "hparams": hp}
+    if baseline is None:
+        raise ValueError("give a checkpoint or a baseline")
+    if baseline not in BASELINES:
+        raise ValueError(f"unknown baseline {baseline!r}; valid: {sorted(BASELINES)}")
+    if BASELINES[baseline].trainable:
+        raise ValueError(f"baseline {baseline!r} is trained: train it with `train --network {baseline}` first")
+    model = build_baseline(baseline, hist_steps, fut_steps)
+    model.eval()
+    return model, baseline.upper(), {"baseline": baseline}
+
+
+@torch.no_grad()
+def predict_batches(model: torch.nn.Module, loader: Any) -> list[tuple[Batch, Prediction]]:
+    """Run a model over a loader in eval mode."""
+    model.eval()
+    return [(batch, model(batch)) for batch in loader]
+
+
+@torch.no_grad()
+def evaluate(
+    model: torch.nn.Module, loader: Any, metric_names: list[str], **metric_kw: Any
+) -> tuple[dict[str, Any], int]:
+    """Score a model with registry metrics; returns ({name: value}, sample count)."""
+    fut_steps = loader.dataset.data.fut.shape[1]
+    metrics = build_metrics(metric_names, **(metric_kwargs(metric_names, fut_steps) | metric_kw))
+    model.eval()
+    count = 0
+    for batch in loader:
+        pred = model(batch)
+        metrics.update(pred.traj, batch.fut, batch.fut_mask, agent_type=batch.agent_type, prob=pred.prob)
+        count += batch.batch_size
+    values = {}
+    for k, v in metrics.compute().items():
+        values[k] = v.tolist() if v.dim() else float(v)
+    return values, count
+
+
+def prediction_dataset(dm: PointSetDataModule, raw: Path | list[Path]):
+    """Window raw input files (no future needed) into a cached ``test`` split; returns the PointSetDataset."""
+    from dataclasses import replace
+
+    from ust_bench.data.dataset import PointSetDataset
+
+    files = dm.reader.discover(raw)
+    params = replace(dm.params, min_future=0, full_history_span=False)
+    directory, manifest, _ = dm.run_prepare({"test": files}, params)
+    if manifest["splits"]["test"]["samples"] == 0:
+        raise ValueError(f"{raw}: no prediction target in the input")
+    return PointSetDataset(directory / "test")
+
+
+def predict_submission(
+    dataset: str, model: torch.nn.Module, dm: PointSetDataModule, raw: Path | list[Path], out_dir: Path
+) -> list[Path]:
+    """Predict every input sequence and write the dataset's submission files; returns their paths."""
+    import numpy as np
+
+    from ust_bench.data.dataset import identity_collate
+
+    ds = prediction_dataset(dm, raw)
+    loader = torch.utils.data.DataLoader(ds, batch_size=256, collate_fn=identity_collate)
+    worlds = []
+    with torch.no_grad():
+        model.eval()
+        for batch in loader:
+            pred = model(batch)
+            order = torch.argsort(pred.prob, dim=1, descending=True, stable=True) if pred.prob is not None else None
+            traj = (
+                pred.traj if order is None else torch.gather(pred.traj, 1, order[..., None, None].expand_as(pred.traj))
+            )
+            worlds.append(batch.to_world(traj).numpy())  # [B, K, Tf, 2] float64
+    world = np.concatenate(worlds)
+    meta = ds.data.meta
+    if dataset not in SUBMISSION_WRITERS:
+        raise ValueError(f"no submission format for {dataset!r}; have: {sorted(SUBMISSION_WRITERS)}")
+    return SUBMISSION_WRITERS[dataset](world, meta, dm.spec, out_dir)
+
+
+def _write_apolloscape(world, meta, spec, out_dir: Path) -> list[Path]:
+    """The official 5-column result file (6 future frames per test sequence) plus considered_objects.txt."""
+    import numpy as np
+
+    from ust_bench.scoring import write_apolloscape_result, write_considered
+
+    rec = meta.column("recording").to_pylist()
+    track = meta.column("track_id").to_numpy()
+    frame = meta.column("frame").to_numpy()
+    raw_type = meta.column("raw_type").to_numpy()
+    rows: list[tuple[int, int, int, float, float]] = []
+    considered: list[list[int]] = []
+    order: dict[str, list[int]] = {}
+    for i, r in enumerate(rec):
+        order.setdefault(r, []).append(i)
+    for _, idx in sorted(order.items()):  # recording names carry the sequence number, zero-padded
+        idx_sorted = sorted(idx, key=lambda i: track[i])
+        considered.append([int(track[i]) for i in idx_sorted])
+        last = int(frame[idx_sorted[0]])
+        for k in range(spec.fut_steps):
+            for i in idx_sorted:
+                x, y = world[i, 0, k]
+                rows.append((last + 1 + k, int(track[i]), int(raw_type[i]), float(x), float(y)))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    result = out_dir / "prediction_result.txt"
+    cons = out_dir / "considered_objects.txt"
+    write_apolloscape_result(result, np.array(rows, dtype=np.float64))
+    write_considered(cons, considered)
+    return [result, cons]
+
+
+SUBMISSION_WRITERS = {"apolloscape": _write_apolloscape}

@@ -1,0 +1,265 @@
+"""The UST encoder (paper Alg. 1): packed/factored form vs the naive padded form, invariances, gradients."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from ust_bench.data.apolloscape import read_train_file
+from ust_bench.data.batch import Batch
+from ust_bench.data.schema import F_HAS_VEL, F_IS_TARGET, F_T, F_TYPE, F_VX, F_VY, NUM_POINT_FIELDS
+from ust_bench.data.spec import APOLLOSCAPE, NUM_AGENT_TYPES
+from ust_bench.data.windows import WindowParams, window_recording
+from ust_bench.models.encoder import FEATURE_GROUPS, USTEncoder, parse_features
+from ust_bench.models.layers import masked_batch_norm, masked_max, pad_points, segment_lengths, segment_max
+
+TH, TF = 6, 6
+
+
+def make_batch(counts: list[int], seed: int = 0) -> Batch:
+    """Random but well-formed packed batch: sample i has counts[i] points, its first min(3, n) are the target's."""
+    g = torch.Generator().manual_seed(seed)
+    b, p = len(counts), sum(counts)
+    pts = torch.zeros(p, NUM_POINT_FIELDS)  # [P, F]
+    pts[:, :4] = torch.randn(p, 4, generator=g) * torch.tensor([20.0, 20.0, 3.0, 3.0])
+    pts[:, F_T] = -0.5 * torch.randint(0, TH, (p,), generator=g)
+    pts[:, F_TYPE] = torch.randint(0, NUM_AGENT_TYPES, (p,), generator=g).float()
+    pts[:, F_HAS_VEL] = (torch.rand(p, generator=g) < 0.8).float()
+    pts[:, [F_VX, F_VY]] *= pts[:, [F_HAS_VEL]]
+    sample = torch.repeat_interleave(torch.arange(b), torch.tensor(counts, dtype=torch.long))  # [P]
+    first = torch.cumsum(torch.tensor([0] + counts[:-1]), 0)  # [B]
+    rank = torch.arange(p) - first[sample]  # [P]
+    pts[:, F_IS_TARGET] = (rank < 3).float()
+    vel = torch.randn(b, 1, 2, generator=g)  # [B, 1, 2] m/step
+    hist = vel * (torch.arange(TH) - (TH - 1)).view(1, TH, 1).float()  # [B, Th, 2]
+    fut = vel * torch.arange(1, TF + 1).view(1, TF, 1).float()  # [B, Tf, 2]
+    return Batch(
+        points=pts,
+        point_sample=sample,
+        hist=hist,
+        hist_mask=torch.ones(b, TH, dtype=torch.bool),
+        fut=fut,
+        fut_mask=torch.ones(b, TF, dtype=torch.bool),
+        agent_type=torch.ones(b, dtype=torch.long),
+        sample_id=torch.arange(b),
+        origin=torch.zeros(b, 2, dtype=torch.float64),
+        heading=torch.zeros(b),
+    )
+
+
+def with_points(batch: Batch, points: torch.Tensor, point_sample: torch.Tensor) -> Batch:
+    return Batch(**{**batch.__dict__, "points": points, "point_sample": point_sample})
+
+
+CONFIGS = [
+    {},
+    {"refine_input": "embedding"},
+    {"target_branch": True, "target_width": 32},
+    {"iterations": 1},
+    {"iterations": 3, "n_layers": 3, "width": 48},
+    {"features": "xy"},
+    {"features": "xy,t,id", "id_weight": 5.0},
+]
+
+
+def naive_twin(enc: USTEncoder) -> USTEncoder:
+    twin = copy.deepcopy(enc)
+    twin.naive = True
+    return twin
+
+
+@pytest.mark.parametrize("cfg", CONFIGS, ids=lambda c: ",".join(f"{k}={v}" for k, v in c.items()) or "paper")
+def test_packed_factored_matches_naive(cfg: dict) -> None:
+    torch.manual_seed(0)
+    batch = make_batch([5, 17, 1, 40, 9, 2])
+    fast = USTEncoder(**cfg)
+    slow = naive_twin(fast)
+    out_f, out_s = fast(batch), slow(batch)  # train mode: batch statistics
+    assert out_f.shape == (6, fast.out_dim)
+    torch.testing.assert_close(out_f, out_s, rtol=1e-5, atol=1e-5)
+    # Same BatchNorm running statistics (the naive path updates them over real points only).
+    for (name, buf_f), (_, buf_s) in zip(fast.named_buffers(), slow.named_buffers(), strict=True):
+        torch.testing.assert_close(buf_f, buf_s, rtol=1e-5, atol=1e-6, msg=name)
+    # Same gradients for every parameter, to float tolerance relative to the gradient's scale.
+    w = torch.randn_like(out_f)
+    (out_f * w).sum().backward()
+    (out_s * w).sum().backward()
+    for (name, p_f), (_, p_s) in zip(fast.named_parameters(), slow.named_parameters(), strict=True):
+        scale = float(p_s.grad.abs().max())
+        torch.testing.assert_close(p_f.grad, p_s.grad, rtol=1e-4, atol=1e-5 * scale, msg=name)
+    fast.eval(), slow.eval()
+    torch.testing.assert_close(fast(batch), slow(batch), rtol=1e-5, atol=1e-5)
+
+
+def test_segment_max_matches_masked_max_and_ignores_padding_values() -> None:
+    g = torch.Generator().manual_seed(1)
+    counts = [3, 0, 7, 1]
+    x = torch.randn(sum(counts), 5, generator=g)  # [P, D]
+    sample = torch.repeat_interleave(torch.arange(4), torch.tensor(counts))
+    packed = segment_max(x.t(), segment_lengths(sample, 4)).t()  # [B, D] (segment_max is feature-major)
+    padded, mask = pad_points(x, sample, 4)  # [B, Pmax, D]
+    garbage = torch.where(mask.unsqueeze(-1), padded, torch.full_like(padded, 1e6))
+    torch.testing.assert_close(masked_max(garbage, mask), packed)
+    torch.testing.assert_close(packed[1], torch.zeros(5))  # an empty sample pools to zeros
+    ref = torch.stack([x[sample == i].max(0).values if c else torch.zeros(5) for i, c in enumerate(counts)])
+    torch.testing.assert_close(packed, ref)
+
+
+def test_masked_batch_norm_ignores_padding_values() -> None:
+    g = torch.Generator().manual_seed(2)
+    counts = [4, 9, 2]
+    x = torch.randn(sum(counts), 6, generator=g) * 3 + 1
+    sample = torch.repeat_interleave(torch.arange(3), torch.tensor(counts))
+    padded, mask = pad_points(x, sample, 3)
+    garbage = torch.where(mask.unsqueeze(-1), padded, torch.full_like(padded, -1e4))
+    bn_a, bn_b = torch.nn.BatchNorm1d(6), torch.nn.BatchNorm1d(6)
+    ref = bn_a(x)  # packed: the real points only
+    got = masked_batch_norm(garbage, mask, bn_b)[mask]
+    torch.testing.assert_close(got, ref, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(bn_b.running_mean, bn_a.running_mean)
+    torch.testing.assert_close(bn_b.running_var, bn_a.running_var)
+
+
+@pytest.mark.parametrize("train", [False, True], ids=["eval", "train"])
+def test_point_order_invariance(train: bool) -> None:
+    torch.manual_seed(0)
+    batch = make_batch([6, 11, 3, 25], seed=3)
+    enc = USTEncoder(target_branch=True).train(train)
+    # Permute points within each sample (point_sample stays sorted).
+    key = batch.point_sample.double() + torch.rand(batch.points.shape[0], generator=torch.Generator().manual_seed(4))
+    perm = torch.argsort(key)
+    assert torch.equal(batch.point_sample[perm], batch.point_sample)
+    out = enc(batch)
+    out_perm = enc(with_points(batch, batch.points[perm], batch.point_sample[perm]))
+    torch.testing.assert_close(out, out_perm, rtol=1e-5, atol=1e-5)
+
+
+def test_samples_are_independent_in_eval() -> None:
+    """Adding a point to one sample, or removing one, leaves every other sample's context unchanged."""
+    torch.manual_seed(0)
+    enc = USTEncoder(target_branch=True)
+    enc(make_batch([30, 30, 30], seed=5))  # non-trivial running statistics
+    enc.eval()
+    batch = make_batch([8, 12, 5], seed=6)
+    base = enc(batch)
+    far = torch.tensor([[900.0, -800.0, 30.0, 0.0, -2.5, 1.0, 0.0, 1.0]])  # a far-away neighbour of sample 1
+    at = int((batch.point_sample <= 1).sum())
+    added = with_points(
+        batch,
+        torch.cat([batch.points[:at], far, batch.points[at:]]),
+        torch.cat([batch.point_sample[:at], torch.tensor([1]), batch.point_sample[at:]]),
+    )
+    out = enc(added)
+    torch.testing.assert_close(out[[0, 2]], base[[0, 2]])
+    assert not torch.allclose(out[1], base[1])  # its own features do matter (far beyond any pooled maximum)
+    keep = torch.ones(batch.points.shape[0], dtype=torch.bool)
+    keep[at - 1] = False  # drop sample 1's last point
+    removed = enc(with_points(batch, batch.points[keep], batch.point_sample[keep]))
+    torch.testing.assert_close(removed[[0, 2]], base[[0, 2]])
+
+
+def test_missing_observations_and_empty_samples_run() -> None:
+    torch.manual_seed(0)
+    enc = USTEncoder()
+    batch = make_batch([1, 0, 7, 2], seed=7)  # a lone target point, a sample with no points at all
+    out = enc(batch)
+    assert out.shape == (4, 128) and torch.isfinite(out).all()
+    torch.testing.assert_close(naive_twin(enc).eval()(batch), enc.eval()(batch), rtol=1e-5, atol=1e-5)
+
+
+def test_batch_size_one_in_eval() -> None:
+    enc = USTEncoder()
+    enc(make_batch([10, 10]))
+    enc.eval()
+    out = enc(make_batch([4], seed=8))
+    assert out.shape == (1, 128) and torch.isfinite(out).all()
+
+
+@pytest.mark.parametrize("cfg", CONFIGS[:3], ids=["paper", "embedding", "target_branch"])
+def test_gradients_reach_every_layer(cfg: dict) -> None:
+    torch.manual_seed(0)
+    enc = USTEncoder(**cfg)
+    out = enc(make_batch([9, 14, 6, 20], seed=9))
+    (out * torch.randn_like(out)).sum().backward()
+    for name, p in enc.named_parameters():
+        assert p.grad is not None, name
+        assert torch.isfinite(p.grad).all() and p.grad.abs().sum() > 0, name
+
+
+def test_feature_flags_select_inputs() -> None:
+    assert parse_features("v, xy") == ("xy", "v")
+    with pytest.raises(ValueError, match="valid"):
+        parse_features("xy,speed")
+    with pytest.raises(ValueError, match="xy"):
+        parse_features("t,v")
+    for groups in ("xy", "xy,t", "xy,t,v", "xy,t,v,type", "xy,t,v,type,id"):
+        assert USTEncoder(features=groups).in_dim == sum(FEATURE_GROUPS[g] for g in groups.split(","))
+    torch.manual_seed(0)
+    enc = USTEncoder(features="xy,t").eval()
+    batch = make_batch([5, 7], seed=10)
+    other = batch.points.clone()
+    other[:, [F_VX, F_VY, F_TYPE, F_IS_TARGET, F_HAS_VEL]] = torch.tensor([9.0, -9.0, 4.0, 1.0, 0.0])
+    torch.testing.assert_close(enc(batch), enc(with_points(batch, other, batch.point_sample)))
+    feats = USTEncoder(features="xy,id", id_weight=4.0).point_features(batch.points)
+    torch.testing.assert_close(feats[:, 2], 4.0 * batch.points[:, F_IS_TARGET])
+    one_hot = USTEncoder(features="xy,type").point_features(batch.points)[:, 2:]
+    assert torch.equal(one_hot.argmax(1), batch.points[:, F_TYPE].long()) and torch.all(one_hot.sum(1) == 1)
+
+
+def test_bad_input_is_rejected() -> None:
+    enc = USTEncoder()
+    batch = make_batch([3, 4])
+    with pytest.raises(ValueError, match="sorted"):
+        enc(with_points(batch, batch.points, batch.point_sample.flip(0)))
+    with pytest.raises(ValueError, match=r"\[P, 8\]"):
+        enc(with_points(batch, batch.points[:, :5], batch.point_sample))
+    with pytest.raises(ValueError, match="refine_input"):
+        USTEncoder(refine_input="context")
+
+
+def _real_batch(train_dir: Path, n: int) -> Batch:
+    path = sorted(train_dir.glob("*.txt"))[0]
+    s = window_recording(read_train_file(path)[0], APOLLOSCAPE, WindowParams())
+    counts = np.concatenate(s.num_points)[:n]
+    pts = np.concatenate(s.points)[: counts.sum()]
+    return Batch(
+        points=torch.from_numpy(pts),
+        point_sample=torch.repeat_interleave(torch.arange(n), torch.from_numpy(counts.astype(np.int64))),
+        hist=torch.from_numpy(np.concatenate(s.hist)[:n]),
+        hist_mask=torch.from_numpy(np.concatenate(s.hist_mask)[:n]),
+        fut=torch.from_numpy(np.concatenate(s.fut)[:n]),
+        fut_mask=torch.from_numpy(np.concatenate(s.fut_mask)[:n]),
+        agent_type=torch.from_numpy(np.concatenate(s.agent_type)[:n].astype(np.int64)),
+        sample_id=torch.arange(n),
+        origin=torch.zeros(n, 2, dtype=torch.float64),
+        heading=torch.zeros(n),
+    )
+
+
+def test_packed_matches_naive_on_real_apolloscape(apollo_train: Path) -> None:
+    batch = _real_batch(apollo_train, 64)
+    assert batch.points.shape[0] > 64 * 10  # real scenes: tens of points per sample
+    torch.manual_seed(0)
+    fast = USTEncoder()
+    slow = naive_twin(fast)
+    torch.testing.assert_close(fast(batch), slow(batch), rtol=1e-4, atol=1e-4)
+    fast.eval(), slow.eval()
+    torch.testing.assert_close(fast(batch), slow(batch), rtol=1e-4, atol=1e-4)
+
+
+def test_context_dropout_only_in_training() -> None:
+    torch.manual_seed(0)
+    enc = USTEncoder(context_dropout=0.5)
+    twin = copy.deepcopy(enc)
+    twin.dropout.p = 0.0
+    batch = make_batch([6, 9, 4], seed=11)
+    out, ref = enc(batch), twin(batch)
+    kept = out != 0
+    torch.testing.assert_close(out[kept], 2.0 * ref[kept])  # inverted dropout: survivors scaled by 1 / (1 - p)
+    assert (~kept & (ref != 0)).any()
+    enc.eval(), twin.eval()
+    torch.testing.assert_close(enc(batch), twin(batch))
