@@ -2,7 +2,14 @@
 
 from __future__ import annotations
 
-import enum
+import os
+
+# OpenMP threads that spin while waiting make a 2-thread training step ~10x slower on a shared CPU (measured in
+# benchmarks/train_throughput.py); passive waiting costs little on an idle one. Set it before torch loads.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import enum  # noqa: E402
+import inspect  # noqa: E402
 import sys
 import time
 from pathlib import Path
@@ -23,6 +30,9 @@ console = Console(stderr=True)
 out = Console() if sys.stdout.isatty() else Console(width=180)  # pipes and logs get whole tables
 
 DatasetName = enum.Enum("DatasetName", {k: k for k in DATAMODULES}, type=str)  # built from the registry
+RawOpt = Annotated[list[Path] | None, typer.Option("--raw", help="raw directory or files (repeatable)")]
+MapOpt = Annotated[Path | None, typer.Option("--map-dir", help="argoverse: directory of vector-map XML files")]
+DataOpt = Annotated[Path | None, typer.Option("--data", help="a prepared dataset directory")]
 
 
 @app.callback()
@@ -79,9 +89,15 @@ def make_datamodule(
     augment_rotation: bool = False,
     seed: int = 0,
     cache: Path | None = None,
+    map_dir: Path | None = None,
 ):
     cls = DATAMODULES[dataset]
     params = cls.make_params(context_range, align_heading)
+    extra = {}
+    if map_dir is not None:
+        if "map_dir" not in inspect.signature(cls.__init__).parameters:
+            fail(f"{dataset} has no lane maps; --map-dir is for argoverse")
+        extra["map_dir"] = map_dir
     return cls(
         raw=_raw_arg(raw) if raw else None,
         data_dir=data,
@@ -90,6 +106,7 @@ def make_datamodule(
         batch_size=batch_size,
         augment_rotation=augment_rotation,
         seed=seed,
+        **extra,
     )
 
 
@@ -117,11 +134,18 @@ def prepare_cmd(
     out_dir: Annotated[Path | None, typer.Option("--out", help="cache root (default: $UST_BENCH_CACHE)")] = None,
     context_range: Annotated[float | None, typer.Option(help="neighbour range in metres")] = None,
     align_heading: Annotated[bool, typer.Option(help="rotate samples to the target's heading")] = False,
+    map_dir: MapOpt = None,
 ) -> None:
     """Convert raw files into parquet point-set shards and print a summary."""
     try:
         dm = make_datamodule(
-            dataset.value, raw, None, context_range=context_range, align_heading=align_heading, cache=out_dir
+            dataset.value,
+            raw,
+            None,
+            context_range=context_range,
+            align_heading=align_heading,
+            cache=out_dir,
+            map_dir=map_dir,
         )
         directory, manifest, reused, seconds = prepare_with_progress(dm)
     except InputError as e:
@@ -166,9 +190,6 @@ NetworkName = enum.Enum("NetworkName", {k: k for k in NETWORKS}, type=str)
 BaselineName = enum.Enum("BaselineName", {k: k for k in BASELINES if not BASELINES[k].trainable}, type=str)
 MetricName = enum.Enum("MetricName", {k: k for k in METRICS}, type=str)
 
-RawOpt = Annotated[list[Path] | None, typer.Option("--raw", help="raw directory or files (repeatable)")]
-DataOpt = Annotated[Path | None, typer.Option("--data", help="a prepared dataset directory")]
-
 
 def type_weights_arg(value: str, manifest: dict) -> str:
     """``none``, ``wsade`` (leaderboard class weight / class frequency) or six comma-separated numbers."""
@@ -194,6 +215,7 @@ def train_cmd(
     dataset: Annotated[DatasetName, typer.Argument()],
     raw: RawOpt = None,
     data: DataOpt = None,
+    map_dir: MapOpt = None,
     decoder: Annotated[DecoderName, typer.Option(help="UST decoder")] = "lstm",
     network: Annotated[NetworkName, typer.Option(help="ust, or a trainable baseline")] = "ust",
     epochs: Annotated[int, typer.Option(help="epochs (paper: 50)")] = 50,
@@ -230,14 +252,22 @@ def train_cmd(
             batch_size=batch_size,
             augment_rotation=augment_rotation,
             seed=seed,
+            map_dir=map_dir,
         )
         if raw is not None:
             prepare_with_progress(dm)
         dm.setup()
-        run_dir = out or paths.runs_root() / f"{dataset.value}-{network.value}-{decoder.value}-s{seed}"
+        decoder_name = decoder.value
+        if getattr(DECODERS[decoder_name], "needs_lanes", False) and not dm.has_lanes():
+            console.print(
+                f"[yellow]warning:[/] {dataset.value} has no lane maps here (pass --map-dir), so the "
+                f"{decoder_name!r} decoder cannot run; falling back to the map-free 'variety' decoder (K = 6)."
+            )
+            decoder_name = "variety"
+        run_dir = out or paths.runs_root() / f"{dataset.value}-{network.value}-{decoder_name}-s{seed}"
         model_kw = {
             "network": network.value,
-            "decoder": decoder.value,
+            "decoder": decoder_name,
             "lr": lr,
             "target_branch": target_branch,
             "context_dropout": context_dropout,
@@ -280,6 +310,7 @@ def eval_cmd(
     baseline: Annotated[BaselineName | None, typer.Option(help="a parameter-free baseline")] = None,
     raw: RawOpt = None,
     data: DataOpt = None,
+    map_dir: MapOpt = None,
     split: Annotated[str, typer.Option(help="train | val | test | all")] = "val",
     metric: Annotated[list[MetricName] | None, typer.Option("--metric", help="metrics (repeatable)")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="print one JSON object")] = False,
@@ -307,6 +338,7 @@ def eval_cmd(
             data,
             context_range=hp.get("context_range") or None,
             align_heading=bool(hp.get("align_heading", False)),
+            map_dir=map_dir,
         )
         if raw is not None:
             if as_json:
@@ -386,6 +418,7 @@ def predict_cmd(
     out_dir: Annotated[Path, typer.Option("--out", help="output directory")],
     checkpoint: Annotated[Path | None, typer.Option(help="a trained checkpoint")] = None,
     baseline: Annotated[BaselineName | None, typer.Option(help="a parameter-free baseline")] = None,
+    map_dir: MapOpt = None,
 ) -> None:
     """Write a leaderboard submission for the input sequences."""
     from ust_bench.runner import load_predictor, predict_submission

@@ -203,24 +203,34 @@ def predict_submission(
 
     ds = prediction_dataset(dm, raw)
     loader = torch.utils.data.DataLoader(ds, batch_size=256, collate_fn=identity_collate)
-    worlds = []
+    if dataset not in SUBMISSION_WRITERS:
+        raise ValueError(f"no submission format for {dataset!r}; have: {sorted(SUBMISSION_WRITERS)}")
+    worlds, probs = [], []
     with torch.no_grad():
         model.eval()
         for batch in loader:
             pred = model(batch)
-            order = torch.argsort(pred.prob, dim=1, descending=True, stable=True) if pred.prob is not None else None
-            traj = (
-                pred.traj if order is None else torch.gather(pred.traj, 1, order[..., None, None].expand_as(pred.traj))
-            )
+            k = pred.traj.shape[1]
+            prob = pred.prob if pred.prob is not None else torch.full(pred.traj.shape[:2], 1.0 / k)
+            order = torch.argsort(prob, dim=1, descending=True, stable=True)  # most likely mode first
+            traj = torch.gather(pred.traj, 1, order[..., None, None].expand_as(pred.traj))  # [B, K, Tf, 2]
             worlds.append(batch.to_world(traj).numpy())  # [B, K, Tf, 2] float64
-    world = np.concatenate(worlds)
-    meta = ds.data.meta
-    if dataset not in SUBMISSION_WRITERS:
-        raise ValueError(f"no submission format for {dataset!r}; have: {sorted(SUBMISSION_WRITERS)}")
-    return SUBMISSION_WRITERS[dataset](world, meta, dm.spec, out_dir)
+            probs.append(torch.gather(prob, 1, order).numpy())  # [B, K]
+    return SUBMISSION_WRITERS[dataset](np.concatenate(worlds), np.concatenate(probs), ds.data.meta, dm.spec, out_dir)
 
 
-def _write_apolloscape(world, meta, spec, out_dir: Path) -> list[Path]:
+def _write_argoverse(world, prob, meta, spec, out_dir: Path) -> list[Path]:
+    """The ``.npz`` of ``ust-bench score argoverse``: ``<seq_id>`` [K, Tf, 2] city frame and ``prob_<seq_id>`` [K]."""
+    from ust_bench.scoring_argoverse import write_argoverse_predictions
+
+    names = meta.column("recording").to_pylist()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / "predictions.npz"
+    write_argoverse_predictions(path, dict(zip(names, world, strict=True)), dict(zip(names, prob, strict=True)))
+    return [path]
+
+
+def _write_apolloscape(world, prob, meta, spec, out_dir: Path) -> list[Path]:
     """The official 5-column result file (6 future frames per test sequence) plus considered_objects.txt."""
     import numpy as np
 
@@ -251,4 +261,4 @@ def _write_apolloscape(world, meta, spec, out_dir: Path) -> list[Path]:
     return [result, cons]
 
 
-SUBMISSION_WRITERS = {"apolloscape": _write_apolloscape}
+SUBMISSION_WRITERS = {"apolloscape": _write_apolloscape, "argoverse": _write_argoverse, "argoverse2": _write_argoverse}

@@ -166,6 +166,10 @@ class PointSetDataModule(L.LightningDataModule):
         self._dir = directory
 
     # --- datasets ---------------------------------------------------------------------------------------
+    def has_lanes(self) -> bool:
+        """Whether the prepared data carries candidate centerlines (a lane table)."""
+        return bool(self.manifest and self.manifest.get("extra", {}).get("lanes"))
+
     def available_splits(self) -> list[str]:
         assert self.manifest is not None, "call setup() first"
         return [s for s, st in self.manifest["splits"].items() if st["samples"] > 0]
