@@ -41,8 +41,11 @@ def test_contract(name: str) -> None:
     mask[1, :5] = False  # single observation
     mask[2, [0, 2, 3]] = False  # gaps
     batch = straight_batch(torch.randn(4, 2), mask)
+    if hasattr(model, "fit"):  # nearest neighbour: a training set first
+        model.fit([batch])
     pred = model(batch)
-    assert pred.traj.shape == (4, 1, TF, 2) and torch.isfinite(pred.traj).all()
+    k = getattr(model, "num_modes", 1)
+    assert pred.traj.shape == (4, k, TF, 2) and torch.isfinite(pred.traj).all()
     if model.trainable:
         loss = model.loss(pred, batch)
         loss.backward()

@@ -119,7 +119,7 @@ def test_loss_weights(name: str) -> None:
 
 
 def test_registry_fails_loudly() -> None:
-    with pytest.raises(ValueError, match="valid decoders: \\['lstm', 'variety'\\]"):
+    with pytest.raises(ValueError, match="valid decoders: \\['centerline', 'lstm', 'variety'\\]"):
         build_decoder("centerline2", 128, TH, TF)
     assert isinstance(build_decoder("lstm", 16, TH, TF, hidden=8), LSTMDecoder)
 

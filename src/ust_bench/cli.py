@@ -347,6 +347,8 @@ def eval_cmd(
                 prepare_with_progress(dm)
         dm.setup()
         names = [m.value for m in metric] if metric else list(spec.metrics)
+        if hasattr(model, "fit"):  # nearest neighbour: its training set is the train split of the same data
+            model.fit(dm.loader("train", batch_size=batch_size))
         values, count = evaluate(model, dm.loader(split, batch_size=batch_size), names)
     except (InputError, FileNotFoundError, KeyError, ValueError) as e:
         fail(str(e))
@@ -445,38 +447,117 @@ def predict_cmd(
         out.print(str(p))
 
 
-ScoreFormat = enum.Enum("ScoreFormat", {"apolloscape": "apolloscape"}, type=str)
+ScoreFormat = enum.Enum("ScoreFormat", {"apolloscape": "apolloscape", "argoverse": "argoverse"}, type=str)
 
 
 @app.command("score")
 def score_cmd(
     fmt: Annotated[ScoreFormat, typer.Argument(metavar="DATASET", help="leaderboard format")],
-    result: Annotated[Path, typer.Option(help="result file (5 columns)")],
-    gt: Annotated[Path, typer.Option(help="ground-truth file (5 columns)")],
-    considered: Annotated[Path, typer.Option(help="considered_objects.txt")],
+    result: Annotated[Path | None, typer.Option(help="apolloscape: result file (5 columns)")] = None,
+    gt: Annotated[Path | None, typer.Option(help="ground truth: 5-column file, or argoverse CSV directory")] = None,
+    considered: Annotated[Path | None, typer.Option(help="apolloscape: considered_objects.txt")] = None,
+    pred: Annotated[Path | None, typer.Option(help="argoverse: predictions .npz")] = None,
+    k: Annotated[int, typer.Option(help="argoverse: modes kept (6 leaderboard, 1)")] = 6,
     as_json: Annotated[bool, typer.Option("--json", help="print one JSON object")] = False,
 ) -> None:
     """Score leaderboard-format files exactly as the official evaluator does."""
-
-    from ust_bench.scoring import score_apolloscape
-
+    if gt is None:
+        fail("--gt is required")
     try:
-        scores = score_apolloscape(result, gt, considered)
+        if fmt.value == "apolloscape":
+            from ust_bench.scoring import score_apolloscape
+
+            if result is None or considered is None:
+                fail("apolloscape needs --result, --gt and --considered")
+            scores = score_apolloscape(result, gt, considered)
+        else:
+            from ust_bench.scoring_argoverse import score_argoverse
+
+            if pred is None:
+                fail("argoverse needs --pred FILE.npz and --gt CSV_DIR")
+            scores = score_argoverse(pred, gt, k=k)
     except (InputError, ValueError, FileNotFoundError) as e:
         fail(str(e))
     if as_json:
         print(dumps(scores))
         return
+    if fmt.value == "argoverse":
+        t = Table(title=f"Argoverse forecasting metric (K = {scores['k']}, {scores['count']} sequences)")
+        for col in ("minADE", "minFDE", "miss rate"):
+            t.add_column(col, justify="right")
+        t.add_row(f"{scores['min_ade']:.4f}", f"{scores['min_fde']:.4f}", f"{scores['miss_rate']:.4f}")
+        out.print(t)
+        return
     t = Table(title=f"ApolloScape leaderboard metric: {result.name}")
     for col in ("", "vehicle", "pedestrian", "bicycle", "weighted"):
         t.add_column(col, justify="right")
-    t.add_row(
-        "ADE", *(f"{scores['ade'][c]:.4f}" for c in ("vehicle", "pedestrian", "bicycle")), f"{scores['wsade']:.4f}"
-    )
-    t.add_row(
-        "FDE", *(f"{scores['fde'][c]:.4f}" for c in ("vehicle", "pedestrian", "bicycle")), f"{scores['wsfde']:.4f}"
-    )
+    for m in ("ade", "fde"):
+        t.add_row(
+            m.upper(), *(f"{scores[m][c]:.4f}" for c in ("vehicle", "pedestrian", "bicycle")), f"{scores['ws' + m]:.4f}"
+        )
     out.print(t)
+
+
+@app.command("plot")
+def plot_cmd(
+    dataset: Annotated[DatasetName, typer.Argument()],
+    checkpoint: Annotated[Path, typer.Option(help="a trained checkpoint")],
+    raw: RawOpt = None,
+    sequence: Annotated[str, typer.Option(help="sequence id (CSV stem / recording name)")] = "",
+    out_file: Annotated[Path, typer.Option("--out", help="PNG to write")] = Path("fig.png"),
+    map_dir: MapOpt = None,
+) -> None:
+    """Draw one scene: history, ground truth, the K predicted futures and the candidate centerlines (Fig. 4)."""
+    import numpy as np
+    import torch
+
+    from ust_bench.plots import plot_scene
+    from ust_bench.runner import load_predictor, prediction_dataset
+
+    if not raw:
+        fail("--raw is required")
+    try:
+        spec = DATAMODULES[dataset.value].spec
+        model, name, info = load_predictor(checkpoint, None, spec.hist_steps, spec.fut_steps)
+        hp = info["hparams"]
+        dm = make_datamodule(
+            dataset.value,
+            raw,
+            None,
+            context_range=hp.get("context_range") or None,
+            align_heading=bool(hp.get("align_heading", False)),
+            map_dir=map_dir,
+        )
+        ds = prediction_dataset(dm, _raw_arg(raw))
+        names = ds.data.meta.column("recording").to_pylist()
+        if sequence not in names:
+            shown = ", ".join(names[:10]) + (" ..." if len(names) > 10 else "")
+            fail(f"sequence {sequence!r} not in the input; have: {shown}")
+        batch = ds.__getitems__([names.index(sequence)])
+        with torch.no_grad():
+            pred = model(batch)
+        world = batch.to_world
+        hist = world(batch.hist)[0].numpy()  # [Th, 2]
+        hist[~batch.hist_mask[0].numpy()] = np.nan
+        fut = world(batch.fut)[0].numpy() if bool(batch.fut_mask.any()) else None  # [Tf, 2]
+        if fut is not None:
+            fut[~batch.fut_mask[0].numpy()] = np.nan
+        lanes = []
+        if batch.lanes is not None:
+            lanes = [world(batch.lanes[:, i])[0].numpy() for i in range(batch.lanes.shape[1]) if batch.lane_mask[0, i]]
+        prob = None if pred.prob is None else pred.prob[0].numpy()
+        path = plot_scene(
+            out_file,
+            history=hist,
+            future=fut,
+            predictions=world(pred.traj)[0].numpy(),
+            probs=prob,
+            lanes=lanes,
+            title=f"{name} on {dataset.value} sequence {sequence} (K = {pred.traj.shape[1]})",
+        )
+    except (InputError, FileNotFoundError, ValueError) as e:
+        fail(str(e))
+    out.print(str(path))
 
 
 @app.command("table")
@@ -524,7 +605,7 @@ def demo_cmd(
     for d in (raw_dir, test_dir, run_dir):
         shutil.rmtree(d, ignore_errors=True)
     console.rule("1/5 synthesise ApolloScape-format traffic")
-    files = synthetic.write_apolloscape(raw_dir, seed=seed)
+    files = synthetic.write_apolloscape(raw_dir, n_files=6, frames_per_file=100, seed=seed)  # ~12k samples
     test_input, test_gt, test_considered = synthetic.write_apolloscape_test(test_dir, seed=seed + 1)
     console.print(f"{len(files)} train-format files in {raw_dir}; test input {test_input.name}")
     console.rule("2/5 prepare point-set shards")
@@ -540,7 +621,7 @@ def demo_cmd(
         seed=seed,
         model_kw={"target_branch": True, "context_range": dm.params.context_range},
     )
-    console.rule("4/5 evaluate UST, LSTM-free baselines on the validation files")
+    console.rule("4/5 evaluate UST and constant velocity on the held-out files")
     label = "synthetic demo"
     records = []
     for ckpt, base in ((result.best, None), (None, "cv")):

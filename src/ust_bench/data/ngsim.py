@@ -112,7 +112,6 @@ DEFAULT_CHUNK_FRAMES: Final[int] = 400
 DEFAULT_BLOCK_BYTES: Final[int] = 1 << 24
 
 
-
 @dataclass
 class NgsimTable:
     """One raw file, parsed, converted to metres and annotated with the protocol's split, segments and samples.

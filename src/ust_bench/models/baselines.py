@@ -25,6 +25,7 @@ from ust_bench.data.batch import Batch
 from ust_bench.models.decoders.base import Prediction
 from ust_bench.models.decoders.lstm import LSTMDecoder
 from ust_bench.models.layers import last_observed_state
+from ust_bench.models.map_baselines import LSTMMap, NNMap
 
 
 class Baseline(nn.Module):
@@ -184,10 +185,12 @@ class HistoryLSTM(Baseline):
         return self.decoder.loss(pred, batch, weight)
 
 
-BASELINES: Final[dict[str, type[Baseline]]] = {
+BASELINES: Final[dict[str, type[nn.Module]]] = {
     "cv": ConstantVelocity,  # last two observed points; the default CV
     "cv_kf": KalmanCV,  # the paper's Kalman reading, untuned noise
     "lstm": HistoryLSTM,  # no social context
+    "nn_map": NNMap,  # weighted k-NN in the candidate centerlines' curvilinear frames (needs fit)
+    "lstm_map": LSTMMap,  # history-only LSTM in the curvilinear frames, one mode per candidate
 }
 
 

@@ -34,7 +34,6 @@ from torch import nn
 
 from ust_bench.data.batch import Batch
 from ust_bench.losses import masked_l2
-from ust_bench.models.baselines import Baseline
 from ust_bench.models.decoders.base import Prediction
 from ust_bench.models.decoders.centerline import (
     CenterlinePrediction,
@@ -53,12 +52,34 @@ NN_CHUNK: Final[int] = 65536
 _EXACT: Final[float] = 1e-6
 
 
+class MapBaseline(nn.Module):
+    """The :class:`ust_bench.models.baselines.Baseline` interface, mirrored rather than subclassed so that
+    ``baselines.py`` can import this module to register the map baselines without an import cycle.
+
+    Args:
+        hist_steps: Th.
+        fut_steps: Tf.
+        num_modes: K, candidate frames used at inference.
+    """
+
+    #: Whether the baseline has parameters to train (then it also has ``loss(pred, batch, weight)``).
+    trainable: bool = False
+
+    def __init__(self, hist_steps: int, fut_steps: int, num_modes: int) -> None:
+        super().__init__()
+        if num_modes < 1:
+            raise ValueError(f"num_modes must be >= 1, got {num_modes}")
+        self.hist_steps = hist_steps
+        self.fut_steps = fut_steps
+        self.num_modes = num_modes
+
+
 def _repeat_best(lane_xy: torch.Tensor, b: int, k: int) -> torch.Tensor:
     """[B, K-1, Tf, 2] the best frame's prediction (rows 0..B-1 of ``lane_xy`` [R, Tf, 2]) as filler."""
     return lane_xy[:b, None].expand(-1, max(k - 1, 0), -1, -1)
 
 
-class NNMap(Baseline):
+class NNMap(MapBaseline):
     """Weighted k-nearest-neighbour regression in the curvilinear frames (no parameters; fit on training batches).
 
     Args:
@@ -69,11 +90,10 @@ class NNMap(Baseline):
     """
 
     def __init__(self, hist_steps: int, fut_steps: int, k: int = 6, num_modes: int = 6) -> None:
-        super().__init__(hist_steps, fut_steps)
-        if k < 1 or num_modes < 1:
-            raise ValueError(f"need k >= 1 and num_modes >= 1, got {k}, {num_modes}")
+        super().__init__(hist_steps, fut_steps, num_modes)
+        if k < 1:
+            raise ValueError(f"k must be >= 1, got {k}")
         self.k = k
-        self.num_modes = num_modes
         # The fitted set (non-persistent: refit from the training split instead of checkpointing the data).
         self.register_buffer("train_hist", torch.zeros(0, hist_steps, 2), persistent=False)  # [N, Th, 2]
         self.register_buffer("train_hist_mask", torch.zeros(0, hist_steps, dtype=torch.bool), persistent=False)
@@ -192,7 +212,7 @@ class NNMap(Baseline):
         return CenterlinePrediction(traj=traj, prob=rank_probabilities(b, k, traj.device), sd=sd[:b, None])
 
 
-class LSTMMap(Baseline):
+class LSTMMap(MapBaseline):
     """History-only LSTM encoder-decoder in the curvilinear frames (the ``lstm`` baseline + map frames).
 
     Per history step the encoder sees ``(s, d, ds, dd, observed)`` of the target alone; its last hidden state is the
@@ -220,10 +240,7 @@ class LSTMMap(Baseline):
         squared: bool = False,
         num_modes: int = 6,
     ) -> None:
-        super().__init__(hist_steps, fut_steps)
-        if num_modes < 1:
-            raise ValueError(f"num_modes must be >= 1, got {num_modes}")
-        self.num_modes = num_modes
+        super().__init__(hist_steps, fut_steps, num_modes)
         self.squared = squared
         self.encoder = nn.LSTM(5, hidden, num_layers=num_layers, batch_first=True)
         self.decoder = LSTMDecoder(hidden, hist_steps, fut_steps, hidden=hidden, dropout=dropout, squared=squared)

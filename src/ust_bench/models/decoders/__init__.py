@@ -9,12 +9,14 @@ from __future__ import annotations
 from typing import Any, Final
 
 from ust_bench.models.decoders.base import Decoder, Prediction
+from ust_bench.models.decoders.centerline import CenterlineDecoder
 from ust_bench.models.decoders.lstm import LSTMDecoder
 from ust_bench.models.decoders.variety import VarietyDecoder
 
 DECODERS: Final[dict[str, type[Decoder]]] = {
     "lstm": LSTMDecoder,  # deterministic, K = 1, masked L2
     "variety": VarietyDecoder,  # noise-injected, K samples, best-of-K loss
+    "centerline": CenterlineDecoder,  # one mode per candidate centerline's curvilinear frame, noise-filled to K
 }
 
 
@@ -39,4 +41,4 @@ def build_decoder(name: str, context_dim: int, hist_steps: int, fut_steps: int, 
     return DECODERS[name](context_dim, hist_steps, fut_steps, **kw)
 
 
-__all__ = ["DECODERS", "Decoder", "LSTMDecoder", "Prediction", "VarietyDecoder", "build_decoder"]
+__all__ = ["DECODERS", "CenterlineDecoder", "Decoder", "LSTMDecoder", "Prediction", "VarietyDecoder", "build_decoder"]

@@ -375,6 +375,7 @@ class CenterlineDecoder(Decoder):
 
     #: UST hands this decoder the encoder: it encodes the scene once per curvilinear frame.
     needs_encoder: bool = True
+    needs_lanes: bool = True  # batches must carry candidate centerlines (a lane table); the CLI falls back
 
     def __init__(
         self,

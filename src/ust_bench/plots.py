@@ -1,0 +1,198 @@
+"""Scene figures: the paper's Fig. 4 (section IV-C, qualitative Argoverse results).
+
+One scene in map metres: the candidate lane centerlines (grey, with their direction of travel), the neighbours'
+tracks (light grey), the target's observed history (blue, ending in a dot at the last observed position), its
+ground-truth future (red) and the K predicted futures (green; opacity and line width grow with the mode's
+probability, the most likely mode is drawn on top and labelled with its probability).
+
+Rendering uses matplotlib's object API on an Agg canvas (no pyplot state, no GUI backend) and the PNG is written
+atomically (a temporary file in the same directory, then ``os.replace``).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Final
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+
+__all__ = ["plot_scene"]
+
+_HISTORY: Final[str] = "#1f4e9c"
+_TRUTH: Final[str] = "#d62728"
+_PREDICTION: Final[str] = "#2ca02c"
+_LANE: Final[str] = "#8c8c8c"
+_NEIGHBOUR: Final[str] = "#bdbdbd"
+_MARGIN: Final[float] = 6.0  # m around the plotted trajectories
+_MIN_SPAN: Final[float] = 30.0  # m; the smallest side of the view (a parked car still shows its lane)
+
+
+def _as_xy(name: str, value: np.ndarray, steps: int | None = None) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim != 2 or arr.shape[1] != 2 or len(arr) < 1:
+        raise ValueError(f"{name} must be [T, 2] with T >= 1, got shape {arr.shape}")
+    if steps is not None and len(arr) != steps:
+        raise ValueError(f"{name} must have {steps} steps to match the predictions, got {len(arr)}")
+    return arr
+
+
+def _view(points: np.ndarray) -> tuple[tuple[float, float], tuple[float, float]]:
+    """Square axis limits (x, y) around ``points`` [N, 2], with a margin and a minimum span (fills the figure)."""
+    finite = points[np.isfinite(points).all(axis=1)]
+    lo, hi = finite.min(axis=0) - _MARGIN, finite.max(axis=0) + _MARGIN
+    centre, half = (lo + hi) / 2, max(float((hi - lo).max()) / 2, _MIN_SPAN / 2)
+    return (centre[0] - half, centre[0] + half), (centre[1] - half, centre[1] + half)
+
+
+def plot_scene(
+    out: Path,
+    *,
+    history: np.ndarray,
+    future: np.ndarray | None,
+    predictions: np.ndarray,
+    probs: np.ndarray | None,
+    lanes: Sequence[np.ndarray],
+    neighbours: Sequence[np.ndarray] | None = None,
+    title: str = "",
+    dpi: int = 150,
+) -> Path:
+    """Draw one scene (the paper's Fig. 4) and write it as a PNG.
+
+    All coordinates are in one frame (map metres, or a target frame), x east and y north; the axes keep an equal
+    aspect so that turns look like turns. The view frames the target's history, its true and predicted futures
+    (lanes and neighbours are clipped to it).
+
+    Args:
+        out: the PNG path (parent directories are created; the write is atomic).
+        history: [Th, 2] observed positions of the target, m, oldest first (NaN rows are skipped).
+        future: [Tf, 2] ground-truth future, m, or None (test sequences).
+        predictions: [K, Tf, 2] predicted futures, m.
+        probs: [K] mode probabilities (any non-negative scores; normalised for display), or None for equal modes.
+        lanes: candidate centerlines, each [S, 2], m, in the direction of travel, best first.
+        neighbours: other agents' tracks, each [T, 2], m (NaN rows break the line), or None.
+        title: figure title.
+        dpi: resolution; the figure is 6.4 x 6.4 inches.
+
+    Returns:
+        ``out``.
+
+    Raises:
+        ValueError: for arrays of the wrong shape, probabilities that are negative, not finite or all zero.
+    """
+    out = Path(out)
+    hist = _as_xy("history", history)
+    preds = np.asarray(predictions, dtype=np.float64)
+    if preds.ndim != 3 or preds.shape[-1] != 2 or preds.shape[0] < 1:
+        raise ValueError(f"predictions must be [K, Tf, 2] with K >= 1, got shape {preds.shape}")
+    k, tf, _ = preds.shape
+    fut = None if future is None else _as_xy("future", future, tf)
+    if probs is None:
+        p = np.full(k, 1.0 / k)
+    else:
+        p = np.asarray(probs, dtype=np.float64).reshape(-1)
+        if p.shape != (k,):
+            raise ValueError(f"probs must be [K] = [{k}], got shape {np.shape(probs)}")
+        if not np.isfinite(p).all() or (p < 0).any() or p.sum() <= 0:
+            raise ValueError(f"probs must be finite, non-negative and not all zero, got {p.tolist()}")
+        p = p / p.sum()
+    lane_arrs = [_as_xy(f"lanes[{i}]", ln) for i, ln in enumerate(lanes)]
+    nb_arrs = [_as_xy(f"neighbours[{i}]", nb) for i, nb in enumerate(neighbours or [])]
+
+    fig = Figure(figsize=(6.4, 6.4), dpi=dpi)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    focus = [hist, preds.reshape(-1, 2)] + ([fut] if fut is not None else [])
+    (x0, x1), (y0, y1) = _view(np.concatenate(focus))
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
+    ax.set_aspect("equal", adjustable="box")
+    ax.set_facecolor("#fafafa")
+    ax.grid(True, color="#e6e6e6", linewidth=0.6)
+    ax.set_axisbelow(True)
+
+    for i, ln in enumerate(lane_arrs):
+        ax.plot(ln[:, 0], ln[:, 1], color=_LANE, linewidth=7.0, alpha=0.18, solid_capstyle="round", zorder=1)
+        ax.plot(ln[:, 0], ln[:, 1], color=_LANE, linewidth=1.0, linestyle=(0, (5, 4)), zorder=2)
+        if len(ln) >= 2:  # an arrow half-way shows the direction of travel
+            cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(ln, axis=0).T))])
+            j = int(np.clip(np.searchsorted(cum, cum[-1] * (0.55 + 0.05 * i)), 1, len(ln) - 1))
+            ax.annotate(
+                "",
+                xy=ln[j],
+                xytext=ln[j - 1],
+                arrowprops={"arrowstyle": "-|>", "color": _LANE, "lw": 1.0, "mutation_scale": 12},
+                zorder=2,
+            )
+    for nb in nb_arrs:
+        ax.plot(nb[:, 0], nb[:, 1], color=_NEIGHBOUR, linewidth=1.2, zorder=3)
+        last = nb[np.isfinite(nb).all(axis=1)]
+        if len(last):
+            ax.plot(*last[-1], marker="o", markersize=3.0, color=_NEIGHBOUR, zorder=3)
+
+    order = np.argsort(p, kind="stable")  # least likely first, so the most likely is drawn on top
+    p_max = float(p.max())
+    for rank, m in enumerate(order):
+        weight = float(p[m]) / p_max  # 1 for the most likely mode
+        ax.plot(
+            preds[m, :, 0],
+            preds[m, :, 1],
+            color=_PREDICTION,
+            linewidth=1.2 + 2.6 * weight,
+            alpha=0.3 + 0.7 * weight,
+            solid_capstyle="round",
+            zorder=5 + rank / k,
+        )
+        ax.plot(*preds[m, -1], marker="o", markersize=3.5 + 2.5 * weight, color=_PREDICTION, alpha=0.3 + 0.7 * weight,
+                zorder=5 + rank / k)  # fmt: skip
+    if probs is not None:
+        best = int(order[-1])
+        ax.annotate(
+            f"p={p[best]:.2f}",
+            xy=preds[best, -1],
+            xytext=(6, 6),
+            textcoords="offset points",
+            fontsize=8,
+            color="#1b5e20",
+            zorder=8,
+        )
+    if fut is not None:
+        ax.plot(fut[:, 0], fut[:, 1], color=_TRUTH, linewidth=1.8, zorder=6)  # on top, thinner: a mode on it shows
+        ax.plot(*fut[-1], marker="*", markersize=11, color=_TRUTH, zorder=6)
+    ax.plot(hist[:, 0], hist[:, 1], color=_HISTORY, linewidth=2.4, zorder=7)
+    last = hist[np.isfinite(hist).all(axis=1)][-1]
+    ax.plot(*last, marker="o", markersize=7, color=_HISTORY, markeredgecolor="white", zorder=7)
+
+    handles = [
+        Line2D([], [], color=_HISTORY, linewidth=2.4, marker="o", markevery=[-1], label="observed history"),
+        Line2D([], [], color=_PREDICTION, linewidth=2.4, label=f"predictions (K={k})"),
+        Line2D([], [], color=_LANE, linewidth=1.0, linestyle=(0, (5, 4)), label="candidate centerlines"),
+    ]
+    if fut is not None:
+        handles.insert(1, Line2D([], [], color=_TRUTH, linewidth=1.8, marker="*", markevery=[-1], label="ground truth"))
+    if nb_arrs:
+        handles.append(Line2D([], [], color=_NEIGHBOUR, linewidth=1.2, label="other agents"))
+    ax.legend(handles=handles, loc="best", fontsize=8, framealpha=0.9)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.ticklabel_format(useOffset=False, style="plain")
+    if title:
+        ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fig.savefig(fh, format="png", dpi=dpi)
+        os.chmod(tmp, 0o644)  # mkstemp creates 0600; a figure is meant to be shared
+        os.replace(tmp, out)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return out
