@@ -91,6 +91,7 @@ def test_optional_parts(tmp_path: Path) -> None:
         ({"probs": np.array([0.5, 0.5])}, r"probs must be \[K\]"),
         ({"probs": np.array([0.5, -0.1, 0.3, 0.3])}, "non-negative"),
         ({"lanes": [np.zeros((4, 3))]}, r"lanes\[0\] must be"),
+        ({"history": np.full((20, 2), np.nan)}, "no finite position"),
     ],
 )
 def test_bad_shapes_raise(tmp_path: Path, change: dict[str, object], message: str) -> None:

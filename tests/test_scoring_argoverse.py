@@ -328,3 +328,15 @@ def test_writer_round_trip_is_atomic_and_validates(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="has no prediction"):
         write_argoverse_predictions(tmp_path / "x.npz", {"1": np.zeros((6, 30, 2))}, {"2": np.ones(6)})
     assert not (tmp_path / "x.npz").exists()
+
+
+def test_other_horizons_for_argoverse2_files(tmp_path: Path) -> None:
+    """Argoverse 2 predictions (60 future steps) go through the same writer and reader with ``steps=60``."""
+    preds = {"0a1e6f0a-1817-4a98-b02e-db8c9327d151": np.zeros((6, 60, 2))}
+    path = write_argoverse_predictions(tmp_path / "av2.npz", preds, steps=60)
+    trajs, _ = load_argoverse_predictions(path, steps=60)
+    assert trajs["0a1e6f0a-1817-4a98-b02e-db8c9327d151"].shape == (6, 60, 2)
+    with pytest.raises(InputError, match=r"expected shape \[K, 30, 2\]"):
+        load_argoverse_predictions(path)
+    with pytest.raises(ValueError, match=r"expected shape \[K, 60, 2\]"):
+        write_argoverse_predictions(tmp_path / "x.npz", {"a": np.zeros((6, 30, 2))}, steps=60)

@@ -172,7 +172,9 @@ def test_lane_graph_is_consistent(lane_map: LaneMap) -> None:
                 assert back == lane_id
                 gap = np.hypot(*(lanes[other].centerline[[0, -1]] - lane.centerline[[0, -1]]).T)
                 np.testing.assert_allclose(gap, 3.5, atol=0.05)  # the adjacent same-direction lane
-    assert forks >= 4 * len(lanes) // 40  # every scene's four approaches fork
+    assert forks == turns["LEFT"] + turns["RIGHT"]  # every turn lane leaves a fork of the main road
+    merges = sum(len(lane.predecessors) == 2 for lane in lanes.values())
+    assert merges == forks // 2  # a side street's outbound lane takes a right and a left turn
 
 
 # ---------------------------------------------------------------------------------------------------------------

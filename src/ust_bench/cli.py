@@ -27,7 +27,7 @@ from ust_bench.errors import InputError
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="UST trajectory-prediction benchmark.")
 console = Console(stderr=True)
-out = Console() if sys.stdout.isatty() else Console(width=180)  # pipes and logs get whole tables
+stdout = Console() if sys.stdout.isatty() else Console(width=180)  # pipes and logs get whole tables
 
 DatasetName = enum.Enum("DatasetName", {k: k for k in DATAMODULES}, type=str)  # built from the registry
 RawOpt = Annotated[list[Path] | None, typer.Option("--raw", help="raw directory or files (repeatable)")]
@@ -168,9 +168,9 @@ def render_manifest(manifest: dict, directory: Path, reused: bool, seconds: floa
             f"{st['points'] / max(st['samples'], 1):.1f}",
             *(f"{pt.get(k, 0):,}" for k in ("car", "truck", "pedestrian", "cyclist", "unknown")),
         )
-    out.print(t)
+    stdout.print(t)
     skipped = manifest.get("skipped") or {}
-    out.print(
+    stdout.print(
         f"files {tot['files']}, rows {tot['rows']:,}, frames {tot['frames']:,}, agents {tot['agents']:,}; "
         + (f"skipped {sum(skipped.values())} ({skipped}); " if skipped else "")
         + f"{seconds:.2f} s"
@@ -232,6 +232,7 @@ def train_cmd(
     augment_rotation: Annotated[bool, typer.Option(help="random-rotation augmentation")] = True,
     target_branch: Annotated[bool, typer.Option(help="pool the target's own points separately too")] = True,
     context_dropout: Annotated[float, typer.Option(help="dropout on the pooled context")] = 0.0,
+    dec_output: Annotated[str, typer.Option(help="decoder output: displacement | residual | position")] = "residual",
     type_weights: Annotated[str, typer.Option(help="loss weights: none | wsade | six numbers")] = "none",
     schedule: Annotated[str, typer.Option(help="constant (paper) | cosine")] = "constant",
     limit_train_batches: Annotated[int | None, typer.Option(help="batches per epoch (quick runs)")] = None,
@@ -271,6 +272,7 @@ def train_cmd(
             "lr": lr,
             "target_branch": target_branch,
             "context_dropout": context_dropout,
+            "dec_output": dec_output,
             "type_weights": type_weights_arg(type_weights, dm.manifest),
             "schedule": schedule,
             "context_range": dm.params.context_range,
@@ -294,7 +296,7 @@ def train_cmd(
         fail(str(e))
     score = "n/a" if result.best_score is None else f"{result.best_score:.4f}"
     console.print(f"trained in {result.seconds:.1f} s; best val/{dm.spec.primary_metric} {score}")
-    out.print(str(result.best))
+    stdout.print(str(result.best))
 
 
 def _data_label(raw: list[Path] | None, data: Path | None) -> str:
@@ -374,7 +376,7 @@ def eval_cmd(
     t.add_column("value", justify="right")
     for k, v in values.items():
         t.add_row(k, ", ".join(f"{x:.3f}" for x in v) if isinstance(v, list) else f"{v:.4f}")
-    out.print(t)
+    stdout.print(t)
 
 
 def _short_label(raw: list[Path] | None, data: Path | None) -> str:
@@ -444,7 +446,7 @@ def predict_cmd(
     except (InputError, FileNotFoundError, ValueError) as e:
         fail(str(e))
     for p in written:
-        out.print(str(p))
+        stdout.print(str(p))
 
 
 ScoreFormat = enum.Enum("ScoreFormat", {"apolloscape": "apolloscape", "argoverse": "argoverse"}, type=str)
@@ -486,7 +488,7 @@ def score_cmd(
         for col in ("minADE", "minFDE", "miss rate"):
             t.add_column(col, justify="right")
         t.add_row(f"{scores['min_ade']:.4f}", f"{scores['min_fde']:.4f}", f"{scores['miss_rate']:.4f}")
-        out.print(t)
+        stdout.print(t)
         return
     t = Table(title=f"ApolloScape leaderboard metric: {result.name}")
     for col in ("", "vehicle", "pedestrian", "bicycle", "weighted"):
@@ -495,7 +497,7 @@ def score_cmd(
         t.add_row(
             m.upper(), *(f"{scores[m][c]:.4f}" for c in ("vehicle", "pedestrian", "bicycle")), f"{scores['ws' + m]:.4f}"
         )
-    out.print(t)
+    stdout.print(t)
 
 
 @app.command("plot")
@@ -557,7 +559,7 @@ def plot_cmd(
         )
     except (InputError, FileNotFoundError, ValueError) as e:
         fail(str(e))
-    out.print(str(path))
+    stdout.print(str(path))
 
 
 @app.command("table")
@@ -576,12 +578,12 @@ def table_cmd(
         records = read_records(name)
         if dataset is None and not records:
             continue
-        out.print(TABLES[name](records))
+        stdout.print(TABLES[name](records))
         shown += 1
     if not shown:
-        out.print(f"no results yet under {paths.results_root()}; run `ust-bench eval` first. Published tables:")
+        stdout.print(f"no results yet under {paths.results_root()}; run `ust-bench eval` first. Published tables:")
         for name in TABLES:
-            out.print(TABLES[name]([]))
+            stdout.print(TABLES[name]([]))
 
 
 @app.command("demo")
@@ -591,6 +593,7 @@ def demo_cmd(
     seed: Annotated[int, typer.Option()] = 0,
 ) -> None:
     """The main job on the embedded synthetic default: synthesise, prepare, train UST, evaluate UST and CV."""
+    import json
     import shutil
 
     from ust_bench.data import synthetic
@@ -619,7 +622,7 @@ def demo_cmd(
         run_dir,
         epochs=epochs,
         seed=seed,
-        model_kw={"target_branch": True, "context_range": dm.params.context_range},
+        model_kw={"target_branch": True, "dec_output": "residual", "context_range": dm.params.context_range},
     )
     console.rule("4/5 evaluate UST and constant velocity on the held-out files")
     label = "synthetic demo"
@@ -637,16 +640,15 @@ def demo_cmd(
             "count": count,
             **info,
         }
-        append_record(rec)
-        records.append(rec)
+        records.append(json.loads(append_record(rec).read_text().splitlines()[-1]))
     console.rule("5/5 leaderboard round trip: predict the synthetic test input, score it like the official evaluator")
     model, _, _ = load_predictor(result.best, None, dm.spec.hist_steps, dm.spec.fut_steps)
     sub_dir = work / "submission"
     res_file, cons_file = predict_submission("apolloscape", model, dm, test_input, sub_dir)
     scores = score_apolloscape(res_file, test_gt, test_considered)
-    out.print(apolloscape_table(records))
+    stdout.print(apolloscape_table(records))
     ust, cv = (r["metrics"]["wsade"] for r in records)
-    out.print(
+    stdout.print(
         f"UST WSADE {ust:.3f} vs CV {cv:.3f} on the synthetic validation files (ratio {ust / cv:.2f}); "
         f"leaderboard-format test submission scored WSADE {scores['wsade']:.3f}, WSFDE {scores['wsfde']:.3f}. "
         f"Total {time.perf_counter() - t0:.0f} s."

@@ -83,10 +83,13 @@ def plot_scene(
         ``out``.
 
     Raises:
-        ValueError: for arrays of the wrong shape, probabilities that are negative, not finite or all zero.
+        ValueError: for arrays of the wrong shape, a history without a finite position, or probabilities that are
+            negative, not finite or all zero.
     """
     out = Path(out)
     hist = _as_xy("history", history)
+    if not np.isfinite(hist).all(axis=1).any():
+        raise ValueError("history has no finite position")
     preds = np.asarray(predictions, dtype=np.float64)
     if preds.ndim != 3 or preds.shape[-1] != 2 or preds.shape[0] < 1:
         raise ValueError(f"predictions must be [K, Tf, 2] with K >= 1, got shape {preds.shape}")

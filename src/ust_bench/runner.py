@@ -226,7 +226,8 @@ def _write_argoverse(world, prob, meta, spec, out_dir: Path) -> list[Path]:
     names = meta.column("recording").to_pylist()
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / "predictions.npz"
-    write_argoverse_predictions(path, dict(zip(names, world, strict=True)), dict(zip(names, prob, strict=True)))
+    preds, probs = dict(zip(names, world, strict=True)), dict(zip(names, prob, strict=True))
+    write_argoverse_predictions(path, preds, probs, steps=spec.fut_steps)
     return [path]
 
 

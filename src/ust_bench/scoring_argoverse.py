@@ -61,12 +61,12 @@ PROB_PREFIX: Final[str] = "prob_"
 # Prediction files
 
 
-def _check_trajectories(path: Path | None, key: str, arr: np.ndarray) -> np.ndarray:
+def _check_trajectories(path: Path | None, key: str, arr: np.ndarray, steps: int = FUTURE_STEPS) -> np.ndarray:
     where = path if path is not None else Path("<predictions>")
     if arr.dtype.kind not in "fiu" or arr.dtype == np.bool_:
         raise InputError(where, None, key, f"expected a numeric array, got dtype {arr.dtype}")
-    if arr.ndim != 3 or arr.shape[0] < 1 or arr.shape[1:] != (FUTURE_STEPS, 2):
-        raise InputError(where, None, key, f"expected shape [K, {FUTURE_STEPS}, 2] with K >= 1, got {list(arr.shape)}")
+    if arr.ndim != 3 or arr.shape[0] < 1 or arr.shape[1:] != (steps, 2):
+        raise InputError(where, None, key, f"expected shape [K, {steps}, 2] with K >= 1, got {list(arr.shape)}")
     arr = arr.astype(np.float64)
     if not np.isfinite(arr).all():
         m, t, c = (int(v) for v in np.argwhere(~np.isfinite(arr))[0])
@@ -89,14 +89,17 @@ def _check_probs(path: Path | None, key: str, arr: np.ndarray, modes: int) -> np
     return arr
 
 
-def load_argoverse_predictions(path: str | os.PathLike[str]) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+def load_argoverse_predictions(
+    path: str | os.PathLike[str], *, steps: int = FUTURE_STEPS
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     """Read and validate a predictions ``.npz``.
 
     Args:
         path: the file.
+        steps: Tf, future steps each trajectory must have (30 for Argoverse 1; 60 for Argoverse 2 files).
 
     Returns:
-        (trajectories: id -> [K, 30, 2] float64 city metres, probabilities: id -> [K] float64, for the ids that
+        (trajectories: id -> [K, Tf, 2] float64 city metres, probabilities: id -> [K] float64, for the ids that
         have them).
 
     Raises:
@@ -123,7 +126,7 @@ def load_argoverse_predictions(path: str | os.PathLike[str]) -> tuple[dict[str, 
             if key.startswith(PROB_PREFIX):
                 raw_probs[key[len(PROB_PREFIX) :]] = arr
             else:
-                trajs[key] = _check_trajectories(path, key, arr)
+                trajs[key] = _check_trajectories(path, key, arr, steps)
     probs = {}
     for seq, arr in raw_probs.items():
         if seq not in trajs:
@@ -138,13 +141,17 @@ def write_argoverse_predictions(
     path: str | os.PathLike[str],
     preds: Mapping[str, np.ndarray],
     probs: Mapping[str, np.ndarray] | None = None,
+    *,
+    steps: int = FUTURE_STEPS,
 ) -> Path:
     """Write a predictions ``.npz`` atomically (a temporary file in the same directory, then ``os.replace``).
 
     Args:
         path: the output file (conventionally ``*.npz``; parent directories are created).
-        preds: sequence id (CSV stem) -> [K, 30, 2] predicted positions, city metres.
+        preds: sequence id (CSV stem) -> [K, Tf, 2] predicted positions, city metres.
         probs: sequence id -> [K] mode probabilities, or None; ids may be a subset of ``preds``.
+        steps: Tf, future steps each trajectory must have (30 for Argoverse 1, which :func:`score_argoverse`
+            scores; 60 for Argoverse 2 scenarios, keyed by scenario id).
 
     Returns:
         The path written.
@@ -161,7 +168,7 @@ def write_argoverse_predictions(
         if not seq or seq.startswith(PROB_PREFIX):
             raise ValueError(f"sequence id {seq!r} is empty or starts with {PROB_PREFIX!r}, which marks probabilities")
         try:
-            arrays[seq] = _check_trajectories(None, seq, np.asarray(arr))
+            arrays[seq] = _check_trajectories(None, seq, np.asarray(arr), steps)
         except InputError as exc:
             raise ValueError(str(exc)) from None
     for seq, arr in (probs or {}).items():

@@ -54,6 +54,8 @@ class Forecaster(L.LightningModule):
         id_weight: scale of the is_target feature.
         hidden: decoder LSTM hidden size (paper: 128).
         dec_dropout: dropout on the decoder input.
+        dec_output: decoder output parameterisation: ``"displacement"`` (per-step displacements), ``"residual"``
+            (corrections to constant velocity) or ``"position"``; see ``models/decoders/lstm.py``.
         num_modes: K of the stochastic decoders.
         noise_dim: noise width of the variety decoder.
         noise_scale: std of the injected noise.
@@ -84,6 +86,7 @@ class Forecaster(L.LightningModule):
         id_weight: float = 1.0,
         hidden: int = 128,
         dec_dropout: float = 0.0,
+        dec_output: str = "displacement",
         num_modes: int = 6,
         noise_dim: int = 16,
         noise_scale: float = 1.0,
@@ -101,7 +104,7 @@ class Forecaster(L.LightningModule):
         super().__init__()
         self.save_hyperparameters()
         if network == "ust":
-            dec_kw: dict[str, Any] = {"hidden": hidden, "dropout": dec_dropout}
+            dec_kw: dict[str, Any] = {"hidden": hidden, "dropout": dec_dropout, "output": dec_output}
             if decoder != "lstm":
                 dec_kw |= {"num_modes": num_modes, "noise_dim": noise_dim, "noise_scale": noise_scale}
             self.net = build_ust(

@@ -451,7 +451,8 @@ class CenterlineDecoder(Decoder):
         fill_x = torch.cat(fill_in, dim=2).reshape(b * n_fill, lane_x.shape[1])  # [B(K-1), I]
         x = torch.cat([lane_x, fill_x])  # [R + B(K-1), I]
         origin = torch.cat([last_pos, last_pos[:b, None].expand(-1, n_fill, -1).reshape(b * n_fill, 2)])
-        sd_all = self.trunk(x, origin)  # [R + B(K-1), Tf, 2]
+        base = torch.cat([state[:, 2:4], state[:b, None, 2:4].expand(-1, n_fill, -1).reshape(b * n_fill, 2)])
+        sd_all = self.trunk(x, origin, base)  # [R + B(K-1), Tf, 2]
         sd_lane, sd_fill = sd_all[:r], sd_all[r:].view(b, n_fill, self.fut_steps, 2)  # [R, Tf, 2], [B, K-1, Tf, 2]
         lane_xy = trajectory_from_frame(sd_lane, plan.lanes, s0)  # [R, Tf, 2]
         fill_xy = trajectory_from_frame(sd_fill, plan.lanes[:b], s0[:b])  # [B, K-1, Tf, 2]

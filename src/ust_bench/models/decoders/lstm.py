@@ -24,7 +24,7 @@ from ust_bench.data.batch import Batch
 from ust_bench.losses import masked_l2
 from ust_bench.models.decoders.base import STATE_DIM, Decoder, Prediction, target_state
 
-OUTPUTS: Final[tuple[str, ...]] = ("displacement", "position")
+OUTPUTS: Final[tuple[str, ...]] = ("displacement", "residual", "position")
 
 
 class LSTMTrunk(nn.Module):
@@ -36,7 +36,9 @@ class LSTMTrunk(nn.Module):
         fut_steps: Tf, steps to unroll.
         num_layers: stacked LSTM layers.
         dropout: dropout on the input vector (training only).
-        output: ``"displacement"`` (cumulative sum of per-step outputs added to an origin) or ``"position"``.
+        output: ``"displacement"`` (cumulative sum of per-step outputs added to an origin), ``"residual"`` (the
+            same, with each step's output added to a base per-step velocity: the untrained network starts as
+            constant velocity and learns corrections) or ``"position"``.
     """
 
     def __init__(
@@ -57,12 +59,14 @@ class LSTMTrunk(nn.Module):
         self.lstm = nn.LSTM(in_dim, hidden, num_layers=num_layers, batch_first=True)
         self.head = nn.Linear(hidden, 2)
 
-    def forward(self, x: torch.Tensor, origin: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, origin: torch.Tensor, base_step: torch.Tensor | None = None) -> torch.Tensor:
         """Unroll.
 
         Args:
             x: [N, in_dim] one input vector per row.
             origin: [N, 2] position the displacements start from (m); unused for ``output="position"``.
+            base_step: [N, 2] per-step displacement (m/step) the ``"residual"`` outputs are added to (the last
+                observed velocity); required for ``"residual"``.
 
         Returns:
             [N, Tf, 2] positions (m).
@@ -72,6 +76,10 @@ class LSTMTrunk(nn.Module):
         y = self.head(out)  # [N, Tf, 2]
         if self.output == "position":
             return y
+        if self.output == "residual":
+            if base_step is None:
+                raise ValueError('output="residual" needs base_step, the last observed per-step velocity')
+            y = y + base_step.unsqueeze(1)  # [N, Tf, 2]
         return origin.unsqueeze(1) + torch.cumsum(y, dim=1)  # [N, Tf, 2]
 
 
@@ -113,7 +121,7 @@ class LSTMDecoder(Decoder):
     def forward(self, context: torch.Tensor, batch: Batch, **extra: Any) -> Prediction:
         state, last_pos = target_state(batch)  # [B, 5], [B, 2]
         x = torch.cat([context, state], dim=1) if self.use_state else context  # [B, D + 5]
-        traj = self.trunk(x, last_pos)  # [B, Tf, 2]
+        traj = self.trunk(x, last_pos, state[:, 2:4])  # [B, Tf, 2]
         return Prediction(traj=traj.unsqueeze(1))  # [B, 1, Tf, 2]
 
     def loss(self, pred: Prediction, batch: Batch, weight: torch.Tensor | None = None) -> torch.Tensor:

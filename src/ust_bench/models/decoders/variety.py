@@ -95,7 +95,8 @@ class VarietyDecoder(Decoder):
             parts.append(state.unsqueeze(1).expand(-1, k, -1))  # [B, K, 5]
         x = torch.cat(parts, dim=2).reshape(b * k, -1)  # [B*K, D + Z + 5]
         origin = last_pos.unsqueeze(1).expand(-1, k, -1).reshape(b * k, 2)  # [B*K, 2]
-        traj = self.trunk(x, origin).view(b, k, self.fut_steps, 2)  # [B, K, Tf, 2]
+        base = state[:, 2:4].unsqueeze(1).expand(-1, k, -1).reshape(b * k, 2)  # [B*K, 2] last velocity
+        traj = self.trunk(x, origin, base).view(b, k, self.fut_steps, 2)  # [B, K, Tf, 2]
         return Prediction(traj=traj)
 
     def loss(self, pred: Prediction, batch: Batch, weight: torch.Tensor | None = None) -> torch.Tensor:
