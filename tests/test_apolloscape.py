@@ -93,7 +93,7 @@ def test_missing_directory_and_files(tmp_path: Path) -> None:
     with pytest.raises(InputError, match="no such file"):
         apolloscape.discover([tmp_path / "missing.txt"])
     (tmp_path / "empty_dir").mkdir()
-    with pytest.raises(InputError, match="no ApolloScape .txt files"):
+    with pytest.raises(InputError, match=r"no ApolloScape files \(\*\.txt\)"):
         apolloscape.discover(tmp_path / "empty_dir")
     with pytest.raises(InputError, match="no such file"):
         apolloscape.parse_file(tmp_path / "missing.txt")

@@ -145,7 +145,9 @@ def test_train_prints_the_checkpoint_path(data: dict[str, Path], tmp_path: Path)
 def test_train_lane_decoder_without_lanes_falls_back(data: dict[str, Path], tmp_path: Path, decoder: str) -> None:
     """ApolloScape has no lane maps: a lane decoder is replaced by the map-free ``variety`` with a warning."""
     run = tmp_path / "run"
-    result = ok(invoke("train", "apolloscape", "--raw", data["apollo"], "--decoder", decoder, "--out", run, *TRAIN_QUICK))
+    result = ok(
+        invoke("train", "apolloscape", "--raw", data["apollo"], "--decoder", decoder, "--out", run, *TRAIN_QUICK)
+    )
     assert "fallingback" in squash(result.stderr)
     model = Forecaster.load_from_checkpoint(result.stdout.strip().splitlines()[-1])
     assert model.hparams["decoder"] == "variety"
@@ -185,7 +187,9 @@ def test_eval_baseline_splits_and_metrics(data: dict[str, Path]) -> None:
 
     one = eval_json("apolloscape", "--baseline", "cv", "--raw", data["apollo"], "--metric", "wsade")
     assert set(one) == {"wsade", "count"} and one["wsade"] == pytest.approx(val["wsade"], rel=1e-12)
-    two = eval_json("apolloscape", "--baseline", "cv", "--raw", data["apollo"], "--metric", "wsade", "--metric", "wsfde")
+    two = eval_json(
+        "apolloscape", "--baseline", "cv", "--raw", data["apollo"], "--metric", "wsade", "--metric", "wsfde"
+    )
     assert set(two) == {"wsade", "wsfde", "count"} and two["wsfde"] == pytest.approx(val["wsfde"], rel=1e-12)
 
 
@@ -248,7 +252,8 @@ def reference_scores(net: torch.nn.Module, data: dict[str, Path]) -> dict[str, A
         world = batch.to_world(net(batch).traj[:, 0]).numpy()  # [B, Tf, 2] float64
     meta = ds.data.meta
     pred: dict[tuple[int, int], np.ndarray] = {}
-    for i, (track, last) in enumerate(zip(meta.column("track_id").to_pylist(), meta.column("frame").to_pylist())):
+    tracks, lasts = meta.column("track_id").to_pylist(), meta.column("frame").to_pylist()  # last observed frame
+    for i, (track, last) in enumerate(zip(tracks, lasts, strict=True)):
         for k in range(dm.spec.fut_steps):
             pred[(int(last) + 1 + k, int(track))] = world[i, k]
     gt = read_apolloscape_rows(data["test_gt"])  # [N, 5]
@@ -281,7 +286,9 @@ def test_predict_writes_a_submission_that_scores_as_the_python_reference(
     data: dict[str, Path], checkpoint: Path, tmp_path: Path
 ) -> None:
     sub = tmp_path / "sub"
-    printed = ok(invoke("predict", "apolloscape", "--checkpoint", checkpoint, "--raw", data["test_input"], "--out", sub))
+    printed = ok(
+        invoke("predict", "apolloscape", "--checkpoint", checkpoint, "--raw", data["test_input"], "--out", sub)
+    )
     result, considered = sub / "prediction_result.txt", sub / "considered_objects.txt"
     assert [Path(p) for p in printed.stdout.split()] == [result, considered]
 
@@ -322,7 +329,9 @@ def test_predict_writes_a_submission_that_scores_as_the_python_reference(
 
 def test_perfect_submission_scores_zero(data: dict[str, Path]) -> None:
     gt, cons = data["test_gt"], data["test_considered"]
-    got = strict_json(ok(invoke("score", "apolloscape", "--result", gt, "--gt", gt, "--considered", cons, "--json")).stdout)
+    got = strict_json(
+        ok(invoke("score", "apolloscape", "--result", gt, "--gt", gt, "--considered", cons, "--json")).stdout
+    )
     assert finite_numbers(got) == [0.0] * 8
 
 

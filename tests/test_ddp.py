@@ -61,17 +61,15 @@ def test_contiguous_shards_cover_every_sample_once(n: int, world: int) -> None:
     assert [len(ContiguousShardSampler(n, world, r)) for r in range(world)] == list(map(len, shards))
 
 
-def test_ddp_training_and_synced_validation_equal_single_process(tmp_path: Path) -> None:
-    raw, cache = tmp_path / "raw", tmp_path / "cache"
+@pytest.fixture(scope="module")
+def ddp_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[runner.TrainResult, Path, Path]:
+    """A few DDP training steps through the same entry point as ``ust-bench train --devices 2``."""
+    root = tmp_path_factory.mktemp("ddp")
+    raw, cache = root / "raw", root / "cache"
     write_apolloscape(raw, n_files=5, frames_per_file=40, seed=0)
-    dm = datamodule(raw, cache)
-    n_val = len(dm.dataset("val"))
-    assert n_val % WORLD == 1, "an odd split, so that a padding sampler would repeat a sample"
-
-    # A few DDP training steps through the same entry point as `ust-bench train --devices 2`.
     result = runner.train(
-        dm,
-        tmp_path / "run",
+        datamodule(raw, cache),
+        root / "run",
         epochs=1,
         devices=WORLD,
         strategy="ddp_spawn",
@@ -79,6 +77,16 @@ def test_ddp_training_and_synced_validation_equal_single_process(tmp_path: Path)
         limit_train_batches=2,
         model_kw=SMALL,
     )
+    return result, raw, cache
+
+
+def test_ddp_training_and_synced_validation_equal_single_process(
+    ddp_run: tuple[runner.TrainResult, Path, Path],
+) -> None:
+    result, raw, cache = ddp_run
+    dm = datamodule(raw, cache)
+    n_val = len(dm.dataset("val"))
+    assert n_val % WORLD == 1, "an odd split, so that a padding sampler would repeat a sample"
     ckpt = torch.load(result.last, map_location="cpu", weights_only=False)
     assert ckpt["global_step"] == 2 and result.best.is_file()
 
@@ -90,7 +98,7 @@ def test_ddp_training_and_synced_validation_equal_single_process(tmp_path: Path)
         assert math.isfinite(single[k])
         assert multi[k] == pytest.approx(single[k], abs=1e-6), k
 
-    # The same number as a plain loop over the whole split (float64 metric states, no Lightning).
+    # The same number as a plain loop over the whole split (no Lightning).
     net, _, _ = runner.load_predictor(result.best, None, dm.spec.hist_steps, dm.spec.fut_steps)
     values, count = runner.evaluate(net, dm.loader("val"), ["wsade"])
     assert count == n_val
@@ -104,6 +112,14 @@ def test_ddp_training_and_synced_validation_equal_single_process(tmp_path: Path)
     repeated, _ = runner.evaluate(net, loader, ["wsade"])
     assert abs(repeated["wsade"] - values["wsade"]) > 1e-5
 
-    # The best checkpoint's score survives the spawn (run.json and the printed summary report it).
+
+def test_ddp_train_reports_the_best_score(ddp_run: tuple[runner.TrainResult, Path, Path]) -> None:
+    """The best checkpoint's score survives the spawn: ``TrainResult``, ``run.json`` and the CLI summary use it."""
+    import json
+
+    result, _, _ = ddp_run
+    state = torch.load(result.best, map_location="cpu", weights_only=False)["callbacks"]
+    (saved,) = [v["best_model_score"] for k, v in state.items() if k.startswith("ModelCheckpoint")]
     assert result.best_score is not None, "runner.train lost ModelCheckpoint.best_model_score under ddp_spawn"
-    assert result.best_score == pytest.approx(single["val/wsade"], abs=1e-6)
+    assert result.best_score == pytest.approx(float(saved))
+    assert json.loads((result.run_dir / "run.json").read_text())["best_score"] == pytest.approx(float(saved))

@@ -26,8 +26,8 @@ import lightning as L
 import numpy as np
 import pytest
 import torch
-from conftest import require_data
 
+from conftest import require_data
 from ust_bench import runner
 from ust_bench.data.batch import Batch
 from ust_bench.data.datamodule import DATAMODULES, PointSetDataModule
@@ -101,9 +101,7 @@ def forecaster(dm: PointSetDataModule, decoder: str, **kw: Any) -> Forecaster:
 
 
 def quiet_trainer(**kw: Any) -> L.Trainer:
-    return L.Trainer(
-        accelerator="cpu", logger=False, enable_progress_bar=False, enable_model_summary=False, **kw
-    )
+    return L.Trainer(accelerator="cpu", logger=False, enable_progress_bar=False, enable_model_summary=False, **kw)
 
 
 def first_batch(dm: PointSetDataModule, split: str) -> Batch:
@@ -132,8 +130,9 @@ def test_fast_dev_run(case: str, decoder: str, raw_root: Path, cache_root: Path,
     """One training and one validation step run, update the weights, log finite losses, and the saved checkpoint
     alone rebuilds a model with identical predictions.
 
-    A map decoder (``centerline``) on a dataset without lanes runs in the identity frame, as its module docstring
-    specifies ("a sample with no lane is predicted in the Cartesian target frame"), so it is run, not skipped.
+    A lane decoder (``needs_lanes``, e.g. ``centerline``) on a dataset without lanes runs in the identity frame, as
+    its module docstring specifies ("a sample with no lane is predicted in the Cartesian target frame"): the library
+    runs it (the CLI is what falls back to a map-free decoder, see ``test_cli_train_eval``), so it is run here too.
     """
     dm = make_dm(case, raw_root, cache_root)
     if "val" not in dm.available_splits():  # Argoverse 2: one real scenario, the split puts it in train
@@ -152,6 +151,7 @@ def test_fast_dev_run(case: str, decoder: str, raw_root: Path, cache_root: Path,
     assert changed, "one optimiser step changed no parameter"
 
     batch = first_batch(dm, dm.available_splits()[0])
+    assert dm.has_lanes() == (batch.lanes is not None)
     traj, prob = predict(model, batch)
     k = model.net.num_modes
     assert traj.shape == (batch.batch_size, k, dm.spec.fut_steps, 2)
@@ -171,7 +171,9 @@ def test_fast_dev_run(case: str, decoder: str, raw_root: Path, cache_root: Path,
 
 def test_lane_case_carries_lanes(raw_root: Path, cache_root: Path) -> None:
     """The ``argoverse+map`` case really feeds lanes (so map decoders are exercised on lanes, not the fallback)."""
-    batch = first_batch(make_dm("argoverse+map", raw_root, cache_root), "train")
+    dm = make_dm("argoverse+map", raw_root, cache_root)
+    batch = first_batch(dm, "train")
+    assert dm.has_lanes()
     assert batch.lanes is not None and batch.lane_mask is not None and bool(batch.lane_mask.any())
 
 
@@ -283,9 +285,7 @@ def val_rows(run_dir: Path) -> list[dict[str, str]]:
     return rows
 
 
-def test_checkpoints_hold_best_and_last_and_resume_continues(
-    raw_root: Path, cache_root: Path, tmp_path: Path
-) -> None:
+def test_checkpoints_hold_best_and_last_and_resume_continues(raw_root: Path, cache_root: Path, tmp_path: Path) -> None:
     run = tmp_path / "run"
     with pytest.raises(FileNotFoundError, match="resume"):
         train_small(raw_root, cache_root, run, resume=True)
@@ -314,6 +314,26 @@ def test_checkpoints_hold_best_and_last_and_resume_continues(
     )
 
 
+def test_resumed_run_equals_an_uninterrupted_one(raw_root: Path, cache_root: Path, tmp_path: Path) -> None:
+    """Interrupt after epoch 1 and resume to 2: the same weights as two epochs straight (no augmentation).
+
+    Fails while the single-process training loader shuffles with ``DataLoader(shuffle=True)``, whose order comes
+    from the global torch RNG (not checkpointed); a ``DistributedSampler(seed=...)`` kept at world size 1 is
+    re-seeded by Lightning's ``set_epoch`` and gives the same order after a resume.
+    """
+
+    def run(run_dir: Path, epochs: int, resume: bool = False) -> runner.TrainResult:
+        dm = make_dm("apolloscape", raw_root, cache_root, batch_size=64, seed=0)
+        return runner.train(
+            dm, run_dir, epochs=epochs, seed=0, resume=resume, progress=False, limit_train_batches=2, model_kw=SMALL
+        )
+
+    straight = state_dict(run(tmp_path / "straight", 2).last)
+    run(tmp_path / "resumed", 1)
+    resumed = state_dict(run(tmp_path / "resumed", 2, resume=True).last)
+    assert all(torch.equal(straight[k], resumed[k]) for k in straight), "the resumed run diverged"
+
+
 def test_prediction_matches_the_checkpoint_everywhere(raw_root: Path, cache_root: Path, tmp_path: Path) -> None:
     """``runner.load_predictor`` (what eval/predict use) gives the net of the best checkpoint, in eval mode."""
     result = train_small(raw_root, cache_root, tmp_path / "run")
@@ -325,4 +345,3 @@ def test_prediction_matches_the_checkpoint_everywhere(raw_root: Path, cache_root
     traj, _ = predict(direct, batch)
     with torch.no_grad():
         torch.testing.assert_close(net(batch).traj, traj, rtol=0, atol=0)
-

@@ -305,6 +305,31 @@ def _data_label(raw: list[Path] | None, data: Path | None) -> str:
     return str(data)
 
 
+def _predictor_with_data(
+    dataset: str,
+    checkpoint: Path | None,
+    baseline: str | None,
+    raw: list[Path] | None,
+    data: Path | None,
+    map_dir: Path | None,
+):
+    """A model (checkpoint or baseline) and a datamodule windowed as the checkpoint's training data was."""
+    from ust_bench.runner import load_predictor
+
+    spec = DATAMODULES[dataset].spec
+    model, name, info = load_predictor(checkpoint, baseline, spec.hist_steps, spec.fut_steps)
+    hp = info.get("hparams", {})
+    dm = make_datamodule(
+        dataset,
+        raw,
+        data,
+        context_range=hp.get("context_range") or None,
+        align_heading=bool(hp.get("align_heading", False)),
+        map_dir=map_dir,
+    )
+    return model, name, info, dm
+
+
 @app.command("eval")
 def eval_cmd(
     dataset: Annotated[DatasetName, typer.Argument()],
@@ -322,7 +347,7 @@ def eval_cmd(
     """Evaluate a checkpoint or a baseline on a split; prints a table (or JSON) and records the result."""
 
     from ust_bench.results import append_record
-    from ust_bench.runner import evaluate, load_predictor
+    from ust_bench.runner import evaluate
 
     if (checkpoint is None) == (baseline is None):
         fail("give exactly one of --checkpoint or --baseline")
@@ -330,17 +355,8 @@ def eval_cmd(
         fail("give exactly one of --raw or --data")
     try:
         spec = DATAMODULES[dataset.value].spec
-        model, name, info = load_predictor(
-            checkpoint, baseline.value if baseline else None, spec.hist_steps, spec.fut_steps
-        )
-        hp = info.get("hparams", {})
-        dm = make_datamodule(
-            dataset.value,
-            raw,
-            data,
-            context_range=hp.get("context_range") or None,
-            align_heading=bool(hp.get("align_heading", False)),
-            map_dir=map_dir,
+        model, name, info, dm = _predictor_with_data(
+            dataset.value, checkpoint, baseline.value if baseline else None, raw, data, map_dir
         )
         if raw is not None:
             if as_json:
@@ -425,22 +441,13 @@ def predict_cmd(
     map_dir: MapOpt = None,
 ) -> None:
     """Write a leaderboard submission for the input sequences."""
-    from ust_bench.runner import load_predictor, predict_submission
+    from ust_bench.runner import predict_submission
 
     if (checkpoint is None) == (baseline is None):
         fail("give exactly one of --checkpoint or --baseline")
     try:
-        spec = DATAMODULES[dataset.value].spec
-        model, name, info = load_predictor(
-            checkpoint, baseline.value if baseline else None, spec.hist_steps, spec.fut_steps
-        )
-        hp = info.get("hparams", {})
-        dm = make_datamodule(
-            dataset.value,
-            raw,
-            None,
-            context_range=hp.get("context_range") or None,
-            align_heading=bool(hp.get("align_heading", False)),
+        model, _, _, dm = _predictor_with_data(
+            dataset.value, checkpoint, baseline.value if baseline else None, raw, None, map_dir
         )
         written = predict_submission(dataset.value, model, dm, _raw_arg(raw), out_dir)
     except (InputError, FileNotFoundError, ValueError) as e:
@@ -514,22 +521,12 @@ def plot_cmd(
     import torch
 
     from ust_bench.plots import plot_scene
-    from ust_bench.runner import load_predictor, prediction_dataset
+    from ust_bench.runner import prediction_dataset
 
     if not raw:
         fail("--raw is required")
     try:
-        spec = DATAMODULES[dataset.value].spec
-        model, name, info = load_predictor(checkpoint, None, spec.hist_steps, spec.fut_steps)
-        hp = info["hparams"]
-        dm = make_datamodule(
-            dataset.value,
-            raw,
-            None,
-            context_range=hp.get("context_range") or None,
-            align_heading=bool(hp.get("align_heading", False)),
-            map_dir=map_dir,
-        )
+        model, name, _, dm = _predictor_with_data(dataset.value, checkpoint, None, raw, None, map_dir)
         ds = prediction_dataset(dm, _raw_arg(raw))
         names = ds.data.meta.column("recording").to_pylist()
         if sequence not in names:
@@ -589,11 +586,11 @@ def table_cmd(
 @app.command("demo")
 def demo_cmd(
     workdir: Annotated[Path | None, typer.Option(help="where the synthetic data and run go")] = None,
-    epochs: Annotated[int, typer.Option(help="UST training epochs")] = 6,
+    epochs: Annotated[int, typer.Option(help="UST training epochs (ApolloScape format)")] = 12,
+    argoverse_epochs: Annotated[int, typer.Option(help="centerline-decoder epochs; 0 skips that part")] = 8,
     seed: Annotated[int, typer.Option()] = 0,
 ) -> None:
     """The main job on the embedded synthetic default: synthesise, prepare, train UST, evaluate UST and CV."""
-    import json
     import shutil
 
     from ust_bench.data import synthetic
@@ -607,16 +604,16 @@ def demo_cmd(
     raw_dir, test_dir, run_dir = work / "raw" / "apolloscape", work / "raw" / "apolloscape_test", work / "run"
     for d in (raw_dir, test_dir, run_dir):
         shutil.rmtree(d, ignore_errors=True)
-    console.rule("1/5 synthesise ApolloScape-format traffic")
+    console.rule("1/6 synthesise ApolloScape-format traffic")
     files = synthetic.write_apolloscape(raw_dir, n_files=6, frames_per_file=100, seed=seed)  # ~12k samples
     test_input, test_gt, test_considered = synthetic.write_apolloscape_test(test_dir, seed=seed + 1)
     console.print(f"{len(files)} train-format files in {raw_dir}; test input {test_input.name}")
-    console.rule("2/5 prepare point-set shards")
+    console.rule("2/6 prepare point-set shards")
     dm = make_datamodule("apolloscape", [raw_dir], None, augment_rotation=True, seed=seed, cache=work / "cache")
     directory, manifest, reused, secs = prepare_with_progress(dm)
     render_manifest(manifest, directory, reused, secs)
     dm.setup()
-    console.rule(f"3/5 train UST ({epochs} epochs)")
+    console.rule(f"3/6 train UST ({epochs} epochs)")
     result = train(
         dm,
         run_dir,
@@ -624,7 +621,7 @@ def demo_cmd(
         seed=seed,
         model_kw={"target_branch": True, "dec_output": "residual", "context_range": dm.params.context_range},
     )
-    console.rule("4/5 evaluate UST and constant velocity on the held-out files")
+    console.rule("4/6 evaluate UST and constant velocity on the held-out files")
     label = "synthetic demo"
     records = []
     for ckpt, base in ((result.best, None), (None, "cv")):
@@ -640,19 +637,76 @@ def demo_cmd(
             "count": count,
             **info,
         }
-        records.append(json.loads(append_record(rec).read_text().splitlines()[-1]))
-    console.rule("5/5 leaderboard round trip: predict the synthetic test input, score it like the official evaluator")
+        records.append(append_record(rec))
+    console.rule("5/6 leaderboard round trip: predict the synthetic test input, score it like the official evaluator")
     model, _, _ = load_predictor(result.best, None, dm.spec.hist_steps, dm.spec.fut_steps)
     sub_dir = work / "submission"
-    res_file, cons_file = predict_submission("apolloscape", model, dm, test_input, sub_dir)
+    res_file, _ = predict_submission("apolloscape", model, dm, test_input, sub_dir)
     scores = score_apolloscape(res_file, test_gt, test_considered)
     stdout.print(apolloscape_table(records))
-    ust, cv = (r["metrics"]["wsade"] for r in records)
+    ust, cv = (r["metrics"] for r in records)
     stdout.print(
-        f"UST WSADE {ust:.3f} vs CV {cv:.3f} on the synthetic validation files (ratio {ust / cv:.2f}); "
-        f"leaderboard-format test submission scored WSADE {scores['wsade']:.3f}, WSFDE {scores['wsfde']:.3f}. "
-        f"Total {time.perf_counter() - t0:.0f} s."
+        f"ApolloScape-format: UST WSADE {ust['wsade']:.3f} vs CV {cv['wsade']:.3f} "
+        f"(ratio {ust['wsade'] / cv['wsade']:.2f}); "
+        f"vehicles, where the leader's braking is only visible in the context: ADE {ust['ade_vehicle']:.3f} vs "
+        f"{cv['ade_vehicle']:.3f}. Test submission scored WSADE {scores['wsade']:.3f}, WSFDE {scores['wsfde']:.3f}."
     )
+    if argoverse_epochs > 0:
+        _demo_argoverse(work, argoverse_epochs, seed)
+    console.print(f"demo finished in {time.perf_counter() - t0:.0f} s")
+
+
+def _demo_argoverse(work: Path, epochs: int, seed: int) -> None:
+    """Synthetic Argoverse with lane maps: the centerline multimodal decoder against CV, and one scene figure."""
+    import shutil
+
+    import torch
+
+    from ust_bench.data.synthetic_argoverse import write_argoverse
+    from ust_bench.plots import plot_scene
+    from ust_bench.results import append_record
+    from ust_bench.runner import evaluate, load_predictor, train
+    from ust_bench.tables import argoverse_table
+
+    console.rule("6/6 Argoverse-format sequences with a lane map: the centerline multimodal decoder (K = 6)")
+    av_dir, run_dir = work / "raw" / "argoverse", work / "run_argoverse"
+    for d in (av_dir, run_dir):
+        shutil.rmtree(d, ignore_errors=True)
+    csv_dir, map_dir = write_argoverse(av_dir, n_sequences=240, seed=seed)
+    dm = make_datamodule("argoverse", [csv_dir], None, seed=seed, cache=work / "cache", map_dir=map_dir)
+    prepare_with_progress(dm)
+    dm.setup()
+    result = train(
+        dm,
+        run_dir,
+        epochs=epochs,
+        seed=seed,
+        model_kw={"decoder": "centerline", "target_branch": True, "dec_output": "residual", "context_range": 50.0},
+    )
+    records = []
+    for ckpt, base in ((result.best, None), (None, "cv")):
+        model, name, info = load_predictor(ckpt, base, dm.spec.hist_steps, dm.spec.fut_steps)
+        values, count = evaluate(model, dm.loader("val", batch_size=64), list(dm.spec.metrics))
+        rec = {"dataset": "argoverse", "model": name, "split": "val", "data": str(csv_dir),
+               "data_label": "synthetic demo", "metrics": values, "count": count, **info}  # fmt: skip
+        records.append(append_record(rec))
+    stdout.print(argoverse_table(records))
+    model, _, _ = load_predictor(result.best, None, dm.spec.hist_steps, dm.spec.fut_steps)
+    batch = dm.dataset("val").__getitems__([0])
+    with torch.no_grad():
+        pred = model(batch)
+    world = batch.to_world
+    lanes = [world(batch.lanes[:, i])[0].numpy() for i in range(batch.lanes.shape[1]) if batch.lane_mask[0, i]]
+    fig = plot_scene(
+        work / "argoverse_scene.png",
+        history=world(batch.hist)[0].numpy(),
+        future=world(batch.fut)[0].numpy(),
+        predictions=world(pred.traj)[0].numpy(),
+        probs=None if pred.prob is None else pred.prob[0].numpy(),
+        lanes=lanes,
+        title="UST, centerline decoder: synthetic Argoverse validation scene",
+    )
+    console.print(f"scene figure: {fig}")
 
 
 def main() -> None:

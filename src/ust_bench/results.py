@@ -15,8 +15,12 @@ def results_file(dataset: str, root: Path | None = None) -> Path:
     return (root or paths.results_root()) / f"{dataset}.jsonl"
 
 
-def append_record(record: dict[str, Any], root: Path | None = None) -> Path:
-    """Append one record (with a timestamp) as a single ``write`` of one line, so concurrent appends stay whole."""
+def append_record(record: dict[str, Any], root: Path | None = None) -> dict[str, Any]:
+    """Append one record (with a timestamp) as a single ``write`` of one line, so concurrent appends stay whole.
+
+    Returns:
+        The record as written (with its ``date``).
+    """
     record = {"date": time.strftime("%Y-%m-%d %H:%M"), **record}
     path = results_file(record["dataset"], root)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -26,7 +30,7 @@ def append_record(record: dict[str, Any], root: Path | None = None) -> Path:
         os.write(fd, line)
     finally:
         os.close(fd)
-    return path
+    return record
 
 
 def read_records(dataset: str, root: Path | None = None) -> list[dict[str, Any]]:

@@ -42,6 +42,16 @@ def _loggers(run_dir: Path) -> list[Any]:
     return loggers
 
 
+def _quiet_lightning() -> None:
+    """Drop Lightning's start-up chatter (accelerator lines, a logging-service tip) and one deprecation notice of
+    its own internals under torch 2.13; warnings about *our* code still show."""
+    import logging
+    import warnings
+
+    logging.getLogger("lightning.pytorch").setLevel(logging.WARNING)
+    warnings.filterwarnings("ignore", message=r".*isinstance\(treespec, LeafSpec\).*")
+
+
 def train(
     dm: PointSetDataModule,
     run_dir: Path,
@@ -71,6 +81,7 @@ def train(
         model_kw: Forecaster hyper-parameters.
     """
     t0 = time.perf_counter()
+    _quiet_lightning()
     L.seed_everything(seed, workers=True, verbose=False)
     spec = dm.spec
     kw = {

@@ -18,6 +18,7 @@ from typing import Final
 
 import numpy as np
 
+from ust_bench.data.files import discover_files
 from ust_bench.data.spec import APOLLOSCAPE
 from ust_bench.data.windows import Recording
 from ust_bench.errors import InputError
@@ -186,21 +187,7 @@ def discover(raw: Path | list[Path]) -> list[Path]:
     Raises:
         InputError: for a missing directory or file, or a directory without ``.txt`` files.
     """
-    if isinstance(raw, (list, tuple)):
-        files = [Path(p) for p in raw]
-        for p in files:
-            if not p.is_file():
-                raise InputError(p, None, None, "no such file")
-        return sorted(files)
-    raw = Path(raw)
-    if raw.is_file():
-        return [raw]
-    if not raw.is_dir():
-        raise InputError(raw, None, None, "no such directory")
-    files = sorted(p for p in raw.rglob("*.txt") if p.is_file())
-    if not files:
-        raise InputError(raw, None, None, "no ApolloScape .txt files in this directory")
-    return files
+    return discover_files(raw, "*.txt", "ApolloScape")
 
 
 def split_files(files: list[Path]) -> dict[str, list[Path]]:

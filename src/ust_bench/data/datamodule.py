@@ -310,34 +310,17 @@ def _read_av2(path: Path) -> list[Recording]:
     return [rec]
 
 
-def _discover(pattern: str) -> Callable[[Any], list[Path]]:
-    def discover(raw: Any) -> list[Path]:
-        from ust_bench.errors import InputError
+def _discover(pattern: str, what: str) -> Callable[[Any], list[Path]]:
+    from ust_bench.data.files import discover_files
 
-        if isinstance(raw, (list, tuple)):
-            files = [Path(p) for p in raw]
-            for p in files:
-                if not p.is_file():
-                    raise InputError(p, None, None, "no such file")
-            return sorted(files)
-        raw = Path(raw)
-        if raw.is_file():
-            return [raw]
-        if not raw.is_dir():
-            raise InputError(raw, None, None, "no such directory")
-        files = sorted(raw.rglob(pattern))
-        if not files:
-            raise InputError(raw, None, None, f"no {pattern} files in this directory")
-        return files
-
-    return discover
+    return lambda raw: discover_files(raw, pattern, what)
 
 
 class ArgoverseDataModule(_ArgoverseBase):
     """Argoverse 1 forecasting: 10 Hz, 20 observed + 30 future steps, the AGENT track as target."""
 
     spec = ARGOVERSE1
-    reader = Reader(_discover("*.csv"), _av_split_files, _read_av1)
+    reader = Reader(_discover("*.csv", "Argoverse 1 CSV"), _av_split_files, _read_av1)
 
     def has_maps(self) -> bool:
         return self.map_dir is not None
@@ -355,7 +338,7 @@ class Argoverse2DataModule(_ArgoverseBase):
     """Argoverse 2 motion forecasting: 50 observed + 60 future steps, the focal track as target."""
 
     spec = ARGOVERSE2
-    reader = Reader(_discover("scenario_*.parquet"), _av_split_files, _read_av2)
+    reader = Reader(_discover("scenario_*.parquet", "Argoverse 2 scenario"), _av_split_files, _read_av2)
 
     def has_maps(self) -> bool:
         return True  # every scenario ships its log map beside it
