@@ -587,7 +587,7 @@ def table_cmd(
 def demo_cmd(
     workdir: Annotated[Path | None, typer.Option(help="where the synthetic data and run go")] = None,
     epochs: Annotated[int, typer.Option(help="UST training epochs (ApolloScape format)")] = 12,
-    argoverse_epochs: Annotated[int, typer.Option(help="centerline-decoder epochs; 0 skips that part")] = 8,
+    argoverse_epochs: Annotated[int, typer.Option(help="centerline-decoder epochs; 0 skips that part")] = 6,
     seed: Annotated[int, typer.Option()] = 0,
 ) -> None:
     """The main job on the embedded synthetic default: synthesise, prepare, train UST, evaluate UST and CV."""
@@ -660,6 +660,7 @@ def _demo_argoverse(work: Path, epochs: int, seed: int) -> None:
     """Synthetic Argoverse with lane maps: the centerline multimodal decoder against CV, and one scene figure."""
     import shutil
 
+    import numpy as np
     import torch
 
     from ust_bench.data.synthetic_argoverse import write_argoverse
@@ -672,7 +673,7 @@ def _demo_argoverse(work: Path, epochs: int, seed: int) -> None:
     av_dir, run_dir = work / "raw" / "argoverse", work / "run_argoverse"
     for d in (av_dir, run_dir):
         shutil.rmtree(d, ignore_errors=True)
-    csv_dir, map_dir = write_argoverse(av_dir, n_sequences=240, seed=seed)
+    csv_dir, map_dir = write_argoverse(av_dir, n_sequences=200, seed=seed)
     dm = make_datamodule("argoverse", [csv_dir], None, seed=seed, cache=work / "cache", map_dir=map_dir)
     prepare_with_progress(dm)
     dm.setup()
@@ -692,7 +693,10 @@ def _demo_argoverse(work: Path, epochs: int, seed: int) -> None:
         records.append(append_record(rec))
     stdout.print(argoverse_table(records))
     model, _, _ = load_predictor(result.best, None, dm.spec.hist_steps, dm.spec.fut_steps)
-    batch = dm.dataset("val").__getitems__([0])
+    val = dm.dataset("val")
+    n_lanes = val.data.lanes.num_lanes if val.data.lanes is not None else None
+    pick = int(np.argmax(n_lanes >= 2)) if n_lanes is not None and (n_lanes >= 2).any() else 0  # a fork if any
+    batch = val.__getitems__([pick])
     with torch.no_grad():
         pred = model(batch)
     world = batch.to_world
