@@ -83,15 +83,18 @@ def apollo_dm(data: dict[str, Path], **kw: Any) -> PointSetDataModule:
 
 
 def invoke(*args: object) -> Result:
+    """Run the CLI in-process with stringified arguments."""
     return CliRunner().invoke(app, [str(a) for a in args])
 
 
 def ok(result: Result) -> Result:
+    """Assert exit code 0, showing the output otherwise."""
     assert result.exit_code == 0, f"exit {result.exit_code}\n{result.output}\n{result.exception!r}"
     return result
 
 
 def squash(text: str) -> str:
+    """Text without whitespace (rich wraps long lines)."""
     return re.sub(r"\s+", "", text)
 
 
@@ -117,10 +120,12 @@ def finite_numbers(obj: Any) -> list[float]:
 
 
 def eval_json(*args: object) -> dict[str, Any]:
+    """``eval ... --json``: its one strict JSON object."""
     return strict_json(ok(invoke("eval", *args, "--json")).stdout)
 
 
 def samples(dm: PointSetDataModule, split: str) -> int:
+    """Windows of a prepared split, from its manifest."""
     return int(dm.manifest["splits"][split]["samples"])
 
 

@@ -88,6 +88,7 @@ def make_dm(case: str, raw_root: Path, cache_root: Path, **kw: Any) -> PointSetD
 
 
 def forecaster(dm: PointSetDataModule, decoder: str, **kw: Any) -> Forecaster:
+    """A narrow Forecaster for the datamodule's spec, logging the spec's metrics."""
     spec = dm.spec
     return Forecaster(
         spec.hist_steps,
@@ -101,10 +102,12 @@ def forecaster(dm: PointSetDataModule, decoder: str, **kw: Any) -> Forecaster:
 
 
 def quiet_trainer(**kw: Any) -> L.Trainer:
+    """A CPU Trainer without logger, progress bar or model summary."""
     return L.Trainer(accelerator="cpu", logger=False, enable_progress_bar=False, enable_model_summary=False, **kw)
 
 
 def first_batch(dm: PointSetDataModule, split: str) -> Batch:
+    """The first (unshuffled) batch of a split."""
     return next(iter(dm.loader(split)))
 
 
@@ -262,6 +265,7 @@ def train_small(
 
 
 def state_dict(path: Path) -> dict[str, torch.Tensor]:
+    """The model weights stored in a Lightning checkpoint."""
     return torch.load(path, map_location="cpu", weights_only=False)["state_dict"]
 
 

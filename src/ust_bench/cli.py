@@ -369,7 +369,7 @@ def eval_cmd(
             model.fit(dm.loader("train", batch_size=batch_size))
         values, count = evaluate(model, dm.loader(split, batch_size=batch_size), names)
     except (InputError, FileNotFoundError, KeyError, ValueError) as e:
-        fail(str(e))
+        fail(e.args[0] if isinstance(e, KeyError) else str(e))
     result = _shape_metrics(values, spec)
     if record:
         append_record(

@@ -30,13 +30,20 @@ class TrainResult:
     seconds: float
 
 
-def _loggers(run_dir: Path) -> list[Any]:
-    loggers: list[Any] = [CSVLogger(run_dir, name="logs", version="")]
+def _loggers(run_dir: Path, resume: bool) -> list[Any]:
+    """CSV (and TensorBoard if installed) loggers; a resumed run logs to a new version so the first part stays."""
+    version = ""
+    if resume:
+        n = 1
+        while (run_dir / "logs" / f"resumed-{n}").exists():
+            n += 1
+        version = f"resumed-{n}"
+    loggers: list[Any] = [CSVLogger(run_dir, name="logs", version=version)]
     try:
         import tensorboard  # noqa: F401
         from lightning.pytorch.loggers import TensorBoardLogger
 
-        loggers.append(TensorBoardLogger(run_dir, name="tb", version=""))
+        loggers.append(TensorBoardLogger(run_dir, name="tb", version=version))
     except ImportError:
         pass
     return loggers
@@ -111,7 +118,7 @@ def train(
         num_nodes=num_nodes,
         strategy=strategy,
         callbacks=callbacks,
-        logger=_loggers(run_dir),
+        logger=_loggers(run_dir, resume),
         use_distributed_sampler=False,  # the datamodule shards itself, never repeating an evaluation sample
         deterministic=True,
         enable_progress_bar=progress,
@@ -125,6 +132,9 @@ def train(
     seconds = time.perf_counter() - t0
     best = Path(checkpoint.best_model_path) if checkpoint.best_model_path else last
     score = checkpoint.best_model_score
+    if score is None and best.is_file():  # ddp_spawn returns only the path to the main process
+        state = torch.load(best, map_location="cpu", weights_only=False).get("callbacks", {})
+        score = next((v.get("best_model_score") for k, v in state.items() if "ModelCheckpoint" in k), None)
     if trainer.is_global_zero:
         info = {
             "dataset": spec.name,

@@ -196,10 +196,8 @@ class PointSetDataModule(L.LightningDataModule):
     def loader(self, split: str, *, shuffle: bool = False, batch_size: int | None = None) -> DataLoader:
         ds = self.dataset(split)
         world, rank = self._world()
-        if shuffle:
+        if shuffle:  # seeded and epoch-indexed (Lightning calls set_epoch), so a resumed run sees the same order
             sampler = DistributedSampler(ds, num_replicas=world, rank=rank, shuffle=True, seed=self.seed)
-            if world == 1:
-                sampler = None
         else:
             sampler = ContiguousShardSampler(len(ds), world, rank) if world > 1 else None
         return DataLoader(
