@@ -379,3 +379,26 @@ def test_eval_unknown_split_names_the_available_ones(data: dict[str, Path]) -> N
     text = squash(result.output)
     assert "['train','val']" in text
     assert "error:split'test'" in text, result.output
+
+
+@pytest.mark.parametrize("feet", [90.0, 180.0])
+def test_ngsim_checkpoint_keeps_the_context_range_in_feet(
+    data: dict[str, Path], tmp_path: Path, feet: float, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """UST / UST-180: train records the range in the protocol's unit, so eval re-windows with the same box."""
+    from ust_bench.models.forecaster import Forecaster
+
+    result = ok(
+        invoke(
+            "train", "ngsim", "--raw", data["ngsim"], "--epochs", "1", "--limit-train-batches", "2",
+            "--context-range", feet, "--out", tmp_path / "run", "--no-progress",
+        )
+    )  # fmt: skip
+    ckpt = Path(result.stdout.strip().splitlines()[-1])
+    assert Forecaster.load_from_checkpoint(ckpt).hparams.context_range == feet
+    fresh = tmp_path / "eval_cache"
+    monkeypatch.setenv("UST_BENCH_CACHE", str(fresh))
+    eval_json("ngsim", "--checkpoint", ckpt, "--raw", data["ngsim"], "--split", "val")
+    dm = DATAMODULES["ngsim"](raw=data["ngsim"], params=DATAMODULES["ngsim"].make_params(feet), cache_root=fresh)
+    assert (dm.resolve_dir() / "manifest.json").is_file()  # eval windowed with exactly the training box
+    assert len(list(fresh.glob("ngsim/v*"))) == 1

@@ -132,7 +132,7 @@ def prepare_cmd(
     dataset: Annotated[DatasetName, typer.Argument(help="dataset to prepare")],
     raw: Annotated[list[Path], typer.Option("--raw", help="raw directory or files (repeat for several)")],
     out_dir: Annotated[Path | None, typer.Option("--out", help="cache root (default: $UST_BENCH_CACHE)")] = None,
-    context_range: Annotated[float | None, typer.Option(help="neighbour range in metres")] = None,
+    context_range: Annotated[float | None, typer.Option(help="neighbour range (m; ngsim: ft, 90 or 180)")] = None,
     align_heading: Annotated[bool, typer.Option(help="rotate samples to the target's heading")] = False,
     map_dir: MapOpt = None,
 ) -> None:
@@ -227,7 +227,7 @@ def train_cmd(
     devices: Annotated[str, typer.Option(help="Lightning devices")] = "1",
     num_nodes: Annotated[int, typer.Option(help="Lightning num_nodes")] = 1,
     strategy: Annotated[str, typer.Option(help="Lightning strategy (auto, ddp, ...)")] = "auto",
-    context_range: Annotated[float | None, typer.Option(help="neighbour range (m)")] = None,
+    context_range: Annotated[float | None, typer.Option(help="neighbour range (m; ngsim: ft, 90 or 180)")] = None,
     align_heading: Annotated[bool, typer.Option(help="heading-aligned target frame")] = False,
     augment_rotation: Annotated[bool, typer.Option(help="random-rotation augmentation")] = True,
     target_branch: Annotated[bool, typer.Option(help="pool the target's own points separately too")] = True,
@@ -275,8 +275,8 @@ def train_cmd(
             "dec_output": dec_output,
             "type_weights": type_weights_arg(type_weights, dm.manifest),
             "schedule": schedule,
-            "context_range": dm.params.context_range,
-            "align_heading": dm.params.align_heading,
+            "context_range": dm.context_option(),
+            "align_heading": getattr(dm.params, "align_heading", False),
         }
         dev: int | str = int(devices) if devices.isdigit() else devices
         result = train(
@@ -619,7 +619,7 @@ def demo_cmd(
         run_dir,
         epochs=epochs,
         seed=seed,
-        model_kw={"target_branch": True, "dec_output": "residual", "context_range": dm.params.context_range},
+        model_kw={"target_branch": True, "dec_output": "residual", "context_range": dm.context_option()},
     )
     console.rule("4/6 evaluate UST and constant velocity on the held-out files")
     label = "synthetic demo"

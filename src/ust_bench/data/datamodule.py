@@ -128,6 +128,10 @@ class PointSetDataModule(L.LightningDataModule):
             align_heading=align_heading,
         )
 
+    def context_option(self) -> float:
+        """The context range as ``make_params`` takes it back (recorded in checkpoints so eval windows alike)."""
+        return float(self.params.context_range)
+
     def window(self) -> Callable[[Recording, DatasetSpec, Any], Any]:
         """The windowing function: the generic one, unless a dataset's protocol needs its own."""
         from ust_bench.data.windows import window_recording
@@ -383,6 +387,9 @@ class NgsimDataModule(PointSetDataModule):
         if align_heading:
             raise ValueError("ngsim: --align-heading is not part of the protocol (x is lateral, y longitudinal)")
         return LaneWindowParams(context_range_ft=90.0 if context_range is None else context_range)
+
+    def context_option(self) -> float:
+        return float(self.params.context_range_ft)  # the protocol's unit: feet (90 UST, 180 UST-180)
 
     def window(self) -> Callable[[Recording, DatasetSpec, Any], Any]:
         from ust_bench.data.windows_lane import window_lane_recording

@@ -67,7 +67,8 @@ class Forecaster(L.LightningModule):
         metrics: comma-separated keys of ``metrics.METRICS`` logged per stage.
         primary_metric: the key whose validation value selects checkpoints.
         dataset: name of the dataset it was trained on (recorded for results).
-        context_range: windowing range of the training data (m), recorded so eval/predict window alike.
+        context_range: windowing range of the training data in its CLI unit (m; ft for NGSIM), recorded so
+            eval/predict window alike.
         align_heading: whether the training data was heading-aligned, recorded likewise.
     """
 
