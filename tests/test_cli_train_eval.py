@@ -402,3 +402,36 @@ def test_ngsim_checkpoint_keeps_the_context_range_in_feet(
     dm = DATAMODULES["ngsim"](raw=data["ngsim"], params=DATAMODULES["ngsim"].make_params(feet), cache_root=fresh)
     assert (dm.resolve_dir() / "manifest.json").is_file()  # eval windowed with exactly the training box
     assert len(list(fresh.glob("ngsim/v*"))) == 1
+
+
+def test_argoverse_centerline_train_predict_score_and_plot(tmp_path: Path) -> None:
+    """Synthetic Argoverse with its lane map: the centerline decoder end to end through the CLI."""
+    import numpy as np
+
+    from ust_bench.data.synthetic_argoverse import write_argoverse
+
+    csv_dir, map_dir = write_argoverse(tmp_path / "av", n_sequences=30, seed=3)
+    run = tmp_path / "run"
+    result = ok(
+        invoke(
+            "train", "argoverse", "--raw", csv_dir, "--map-dir", map_dir, "--decoder", "centerline",
+            "--epochs", "1", "--out", run, "--no-progress",
+        )
+    )  # fmt: skip
+    assert "falling back" not in squash(result.output)
+    ckpt = Path(result.stdout.strip().splitlines()[-1])
+    got = eval_json("argoverse", "--checkpoint", ckpt, "--raw", csv_dir, "--map-dir", map_dir)
+    assert set(got) == {"min_ade", "min_fde", "miss_rate", "ade", "fde", "k", "count"} and got["k"] == 6
+    assert got["min_fde"] <= got["fde"] + 1e-9  # best of 6 never loses to the most likely mode
+    sub = tmp_path / "sub"
+    ok(invoke("predict", "argoverse", "--checkpoint", ckpt, "--raw", csv_dir, "--map-dir", map_dir, "--out", sub))
+    with np.load(sub / "predictions.npz") as npz:
+        assert npz["1"].shape == (6, 30, 2) and npz["prob_1"].shape == (6,)
+    scored = strict_json(
+        ok(invoke("score", "argoverse", "--pred", sub / "predictions.npz", "--gt", csv_dir, "--json")).stdout
+    )
+    assert scored["count"] == 30 and np.isfinite(scored["min_ade"])
+    png = tmp_path / "fig.png"
+    ok(invoke("plot", "argoverse", "--checkpoint", ckpt, "--raw", csv_dir, "--map-dir", map_dir, "--sequence", "2",
+              "--out", png))  # fmt: skip
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000

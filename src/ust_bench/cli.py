@@ -720,5 +720,3 @@ def main() -> None:
         console.print(f"[bold red]error:[/] {escape(str(e))}")
         sys.exit(2)
 
-
-_ = paths  # used by later commands
