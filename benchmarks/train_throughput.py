@@ -34,10 +34,10 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-# OpenMP threads that spin while waiting collapse when other processes share the 2 cores (measured: a 2-thread
-# training step went from ~0.1 s to ~1 s under a load of 4); passive waiting is the robust default here. It must
-# be set before torch loads OpenMP. `--omp-active` or an explicit OMP_WAIT_POLICY keeps the library default.
-if "OMP_WAIT_POLICY" not in os.environ and "--omp-active" not in sys.argv:
+# OpenMP's default spinning wait is fastest on an idle machine (2,039 vs 1,327 samples/s measured here) but
+# collapses when other processes share the 2 cores (a 2-thread step went from ~0.1 s to ~1 s under a load of 4).
+# `--omp-passive` sets OMP_WAIT_POLICY=PASSIVE for such machines; it must be set before torch loads OpenMP.
+if "OMP_WAIT_POLICY" not in os.environ and "--omp-passive" in sys.argv:
     os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
 
 import numpy as np  # noqa: E402
@@ -270,7 +270,7 @@ def main() -> None:
     ap.add_argument("--compile", action="store_true", help="also measure torch.compile(model)")
     ap.add_argument("--bf16", action="store_true", help="also measure bfloat16 autocast")
     ap.add_argument("--json", action="store_true", help="print one JSON object only")
-    ap.add_argument("--omp-active", action="store_true", help="keep OpenMP's default (spinning) wait policy")
+    ap.add_argument("--omp-passive", action="store_true", help="OMP_WAIT_POLICY=PASSIVE: faster on a shared CPU")
     args = ap.parse_args()
 
     torch.set_num_threads(args.threads)
@@ -297,7 +297,7 @@ def main() -> None:
     best = {k: max(r[k] for r in per_round) for k in variants}
 
     model = build_model()
-    overhead = lightning_overhead_pct(batches)
+    overhead = lightning_overhead_pct(batches * 3, repeats=5)  # 30 steps a run: the fixed per-epoch hooks amortise
     inf = inference_figures(model, s, args.seed)
 
     out = {

@@ -2,14 +2,8 @@
 
 from __future__ import annotations
 
-import os
-
-# OpenMP threads that spin while waiting make a 2-thread training step ~10x slower on a shared CPU (measured in
-# benchmarks/train_throughput.py); passive waiting costs little on an idle one. Set it before torch loads.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-
-import enum  # noqa: E402
-import inspect  # noqa: E402
+import enum
+import inspect
 import sys
 import time
 from pathlib import Path
@@ -586,8 +580,8 @@ def table_cmd(
 @app.command("demo")
 def demo_cmd(
     workdir: Annotated[Path | None, typer.Option(help="where the synthetic data and run go")] = None,
-    epochs: Annotated[int, typer.Option(help="UST training epochs (ApolloScape format)")] = 12,
-    argoverse_epochs: Annotated[int, typer.Option(help="centerline-decoder epochs; 0 skips that part")] = 6,
+    epochs: Annotated[int, typer.Option(help="UST training epochs (ApolloScape format)")] = 20,
+    argoverse_epochs: Annotated[int, typer.Option(help="centerline-decoder epochs; 0 skips that part")] = 10,
     seed: Annotated[int, typer.Option()] = 0,
 ) -> None:
     """The main job on the embedded synthetic default: synthesise, prepare, train UST, evaluate UST and CV."""

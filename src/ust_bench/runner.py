@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -123,7 +124,7 @@ def train(
         deterministic=True,
         enable_progress_bar=progress,
         enable_model_summary=False,
-        log_every_n_steps=20,
+        log_every_n_steps=max(1, min(20, math.ceil(len(dm.dataset("train")) / dm.batch_size))),
         limit_train_batches=limit_train_batches,
         num_sanity_val_steps=0,
     )
