@@ -253,6 +253,9 @@ def train_cmd(
             prepare_with_progress(dm)
         dm.setup()
         decoder_name = decoder.value
+        if "val" not in dm.available_splits():
+            console.print("[yellow]warning:[/] no validation samples in this data: checkpoints are not selected, "
+                          "the last epoch is kept")  # fmt: skip
         if getattr(DECODERS[decoder_name], "needs_lanes", False) and not dm.has_lanes():
             console.print(
                 f"[yellow]warning:[/] {dataset.value} has no lane maps here (pass --map-dir), so the "
@@ -713,4 +716,3 @@ def main() -> None:
     except InputError as e:  # pragma: no cover - commands catch their own
         console.print(f"[bold red]error:[/] {escape(str(e))}")
         sys.exit(2)
-
