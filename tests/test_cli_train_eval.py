@@ -402,6 +402,9 @@ def test_ngsim_checkpoint_keeps_the_context_range_in_feet(
     dm = DATAMODULES["ngsim"](raw=data["ngsim"], params=DATAMODULES["ngsim"].make_params(feet), cache_root=fresh)
     assert (dm.resolve_dir() / "manifest.json").is_file()  # eval windowed with exactly the training box
     assert len(list(fresh.glob("ngsim/v*"))) == 1
+    from ust_bench.results import read_records
+
+    assert read_records("ngsim")[-1]["model"] == ("UST" if feet == 90.0 else "UST-180")  # the paper's row names
 
 
 def test_argoverse_centerline_train_predict_score_and_plot(tmp_path: Path) -> None:

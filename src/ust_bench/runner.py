@@ -15,7 +15,7 @@ from lightning.pytorch.callbacks import ModelCheckpoint, RichProgressBar
 from lightning.pytorch.loggers import CSVLogger
 
 from ust_bench.data.batch import Batch
-from ust_bench.data.datamodule import PointSetDataModule
+from ust_bench.data.datamodule import DATAMODULES, PointSetDataModule
 from ust_bench.metrics import build_metrics, metric_kwargs
 from ust_bench.models.baselines import BASELINES, build_baseline
 from ust_bench.models.decoders.base import Prediction
@@ -162,6 +162,9 @@ def load_predictor(
         name = "UST" if hp["network"] == "ust" else hp["network"].upper()
         if hp["network"] == "ust" and hp["decoder"] != "lstm":
             name += f"-{hp['decoder']}"
+        dataset, context = hp.get("dataset"), hp.get("context_range")
+        if dataset in DATAMODULES and context and context != DATAMODULES[dataset].default_context():
+            name += f"-{context:g}"  # e.g. the paper's UST-180 on NGSIM
         model.eval()
         return model.net, name, {"checkpoint": str(checkpoint), "hparams": hp}
     if baseline is None:

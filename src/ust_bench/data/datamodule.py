@@ -132,6 +132,11 @@ class PointSetDataModule(L.LightningDataModule):
         """The context range as ``make_params`` takes it back (recorded in checkpoints so eval windows alike)."""
         return float(self.params.context_range)
 
+    @classmethod
+    def default_context(cls) -> float:
+        """The default context range, in the unit of ``context_option``."""
+        return float(cls.spec.context_range)
+
     def window(self) -> Callable[[Recording, DatasetSpec, Any], Any]:
         """The windowing function: the generic one, unless a dataset's protocol needs its own."""
         from ust_bench.data.windows import window_recording
@@ -390,6 +395,10 @@ class NgsimDataModule(PointSetDataModule):
 
     def context_option(self) -> float:
         return float(self.params.context_range_ft)  # the protocol's unit: feet (90 UST, 180 UST-180)
+
+    @classmethod
+    def default_context(cls) -> float:
+        return 90.0
 
     def window(self) -> Callable[[Recording, DatasetSpec, Any], Any]:
         from ust_bench.data.windows_lane import window_lane_recording
