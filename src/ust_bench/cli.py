@@ -18,12 +18,23 @@ from rich.table import Table
 from ust_bench import paths
 from ust_bench.data.datamodule import DATAMODULES
 from ust_bench.errors import InputError
+from ust_bench.metrics import METRICS
+from ust_bench.models.baselines import BASELINES
+from ust_bench.models.decoders import DECODERS
+from ust_bench.models.forecaster import NETWORKS
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="UST trajectory-prediction benchmark.")
 console = Console(stderr=True)
 stdout = Console() if sys.stdout.isatty() else Console(width=180)  # pipes and logs get whole tables
 
-DatasetName = enum.Enum("DatasetName", {k: k for k in DATAMODULES}, type=str)  # built from the registry
+# str Enums built from the registries, so the CLI cannot drift from the code.
+DatasetName = enum.Enum("DatasetName", {k: k for k in DATAMODULES}, type=str)
+DecoderName = enum.Enum("DecoderName", {k: k for k in DECODERS}, type=str)
+NetworkName = enum.Enum("NetworkName", {k: k for k in NETWORKS}, type=str)
+BaselineName = enum.Enum("BaselineName", {k: k for k in BASELINES if not BASELINES[k].trainable}, type=str)
+MetricName = enum.Enum("MetricName", {k: k for k in METRICS}, type=str)
+#: Leaderboard file formats that ``score`` reads (scoring.py, scoring_argoverse.py).
+ScoreFormat = enum.Enum("ScoreFormat", {"apolloscape": "apolloscape", "argoverse": "argoverse"}, type=str)
 RawOpt = Annotated[list[Path] | None, typer.Option("--raw", help="raw directory or files (repeatable)")]
 MapOpt = Annotated[Path | None, typer.Option("--map-dir", help="argoverse: directory of vector-map XML files")]
 DataOpt = Annotated[Path | None, typer.Option("--data", help="a prepared dataset directory")]
@@ -174,15 +185,6 @@ def render_manifest(manifest: dict, directory: Path, reused: bool, seconds: floa
 # ---------------------------------------------------------------------------------------------------------------
 # train / eval / predict
 # ---------------------------------------------------------------------------------------------------------------
-from ust_bench.metrics import METRICS  # noqa: E402
-from ust_bench.models.baselines import BASELINES  # noqa: E402
-from ust_bench.models.decoders import DECODERS  # noqa: E402
-from ust_bench.models.forecaster import NETWORKS  # noqa: E402
-
-DecoderName = enum.Enum("DecoderName", {k: k for k in DECODERS}, type=str)
-NetworkName = enum.Enum("NetworkName", {k: k for k in NETWORKS}, type=str)
-BaselineName = enum.Enum("BaselineName", {k: k for k in BASELINES if not BASELINES[k].trainable}, type=str)
-MetricName = enum.Enum("MetricName", {k: k for k in METRICS}, type=str)
 
 
 def type_weights_arg(value: str, manifest: dict) -> str:
@@ -451,9 +453,6 @@ def predict_cmd(
         fail(str(e))
     for p in written:
         stdout.print(str(p))
-
-
-ScoreFormat = enum.Enum("ScoreFormat", {"apolloscape": "apolloscape", "argoverse": "argoverse"}, type=str)
 
 
 @app.command("score")
