@@ -60,6 +60,16 @@ def _quiet_lightning() -> None:
     warnings.filterwarnings("ignore", message=r".*isinstance\(treespec, LeafSpec\).*")
 
 
+def _log_interval(dm: PointSetDataModule, limit_train_batches: int | float | None) -> int:
+    """Log every 20 steps, or once per epoch when an epoch is shorter (Lightning warns otherwise)."""
+    n = math.ceil(len(dm.dataset("train")) / dm.batch_size)
+    if isinstance(limit_train_batches, int):
+        n = min(n, limit_train_batches)
+    elif isinstance(limit_train_batches, float):
+        n = math.ceil(n * limit_train_batches)
+    return max(1, min(20, n))
+
+
 def train(
     dm: PointSetDataModule,
     run_dir: Path,
@@ -124,7 +134,7 @@ def train(
         deterministic=True,
         enable_progress_bar=progress,
         enable_model_summary=False,
-        log_every_n_steps=max(1, min(20, math.ceil(len(dm.dataset("train")) / dm.batch_size))),
+        log_every_n_steps=_log_interval(dm, limit_train_batches),
         limit_train_batches=limit_train_batches,
         num_sanity_val_steps=0,
     )

@@ -190,7 +190,8 @@ def read_av1_csv(path: str | Path, spec: DatasetSpec = ARGOVERSE1) -> tuple[Reco
     except FileNotFoundError:
         raise InputError(path, None, None, "no such file") from None
     except pa.ArrowInvalid as exc:
-        header = path.open(encoding="utf-8", errors="replace").readline().strip().split(",")
+        with path.open(encoding="utf-8", errors="replace") as fh:
+            header = fh.readline().strip().split(",")
         missing = [c for c in AV1_COLUMNS if c not in header]
         if missing:
             raise InputError(path, 1, missing[0], f"missing column; header is {','.join(header)}") from None
