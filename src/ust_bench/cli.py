@@ -653,7 +653,8 @@ def demo_cmd(
 
 
 def _demo_argoverse(work: Path, epochs: int, seed: int) -> None:
-    """Synthetic Argoverse with lane maps: the centerline multimodal decoder against CV, and one scene figure."""
+    """Synthetic Argoverse with lane maps: the centerline decoder against CV, NN+map and LSTM+map (the paper's Table II
+    baselines; the LSTM is cheap, so it gets 5x the epochs), and one scene figure."""
     import shutil
 
     import numpy as np
@@ -680,9 +681,13 @@ def _demo_argoverse(work: Path, epochs: int, seed: int) -> None:
         seed=seed,
         model_kw={"decoder": "centerline", "target_branch": True, "dec_output": "residual", "context_range": 50.0},
     )
+    lstm_map = train(dm, work / "run_argoverse_lstm_map", epochs=5 * epochs, seed=seed, progress=False,
+                     model_kw={"network": "lstm_map", "context_range": 50.0})  # fmt: skip
     records = []
-    for ckpt, base in ((result.best, None), (None, "cv")):
+    for ckpt, base in ((result.best, None), (lstm_map.best, None), (None, "nn_map"), (None, "cv")):
         model, name, info = load_predictor(ckpt, base, dm.spec.hist_steps, dm.spec.fut_steps)
+        if hasattr(model, "fit"):  # nearest neighbour: the training split is its memory
+            model.fit(dm.loader("train", batch_size=64))
         values, count = evaluate(model, dm.loader("val", batch_size=64), list(dm.spec.metrics))
         rec = {"dataset": "argoverse", "model": name, "split": "val", "data": str(csv_dir),
                "data_label": "synthetic demo", "metrics": values, "count": count, **info}  # fmt: skip

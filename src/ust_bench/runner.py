@@ -162,6 +162,21 @@ def train(
     return TrainResult(best, last, run_dir, None if score is None else float(score), seconds)
 
 
+#: Table names of the networks and baselines (the paper's where it has one).
+DISPLAY_NAMES: dict[str, str] = {
+    "ust": "UST",
+    "lstm": "LSTM",
+    "lstm_map": "LSTM+map",
+    "nn_map": "NN+map",
+    "cv": "CV",
+    "cv_kf": "CV (Kalman)",
+}
+
+
+def display_name(key: str) -> str:
+    return DISPLAY_NAMES.get(key, key.upper())
+
+
 def load_predictor(
     checkpoint: Path | None, baseline: str | None, hist_steps: int, fut_steps: int
 ) -> tuple[torch.nn.Module, str, dict[str, Any]]:
@@ -169,7 +184,7 @@ def load_predictor(
     if checkpoint is not None:
         model = Forecaster.load_from_checkpoint(str(checkpoint), map_location="cpu")
         hp = dict(model.hparams)
-        name = "UST" if hp["network"] == "ust" else hp["network"].upper()
+        name = display_name(hp["network"])
         if hp["network"] == "ust" and hp["decoder"] != "lstm":
             name += f"-{hp['decoder']}"
         dataset, context = hp.get("dataset"), hp.get("context_range")
@@ -185,7 +200,7 @@ def load_predictor(
         raise ValueError(f"baseline {baseline!r} is trained: train it with `train --network {baseline}` first")
     model = build_baseline(baseline, hist_steps, fut_steps)
     model.eval()
-    return model, baseline.upper(), {"baseline": baseline}
+    return model, display_name(baseline), {"baseline": baseline}
 
 
 @torch.no_grad()
