@@ -29,13 +29,13 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Final
 
 import numpy as np
 
+from ust_bench.atomic import atomic_write_text
 from ust_bench.data.spec import APOLLOSCAPE, METRIC_CLASSES, AgentType
 from ust_bench.errors import InputError
 
@@ -275,21 +275,6 @@ def score_apolloscape(
     }
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to a temporary file next to ``path``, fsync it, then rename it over ``path``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def write_apolloscape_result(path: str | os.PathLike[str], rows: Iterable[Sequence[float]] | np.ndarray) -> None:
     """Write a leaderboard result file atomically (temporary file, then rename).
 
@@ -316,7 +301,7 @@ def write_apolloscape_result(path: str | os.PathLike[str], rows: Iterable[Sequen
         if not (math.isfinite(fields[3]) and math.isfinite(fields[4])):
             raise ValueError(f"row {n}: x and y must be finite, got {row[3]!r}, {row[4]!r}")
         lines.append(f"{int(fields[0])} {int(fields[1])} {int(fields[2])} {fields[3]!r} {fields[4]!r}\n")
-    _atomic_write_text(Path(path), "".join(lines))
+    atomic_write_text(path, "".join(lines), fsync=True)  # a file users submit
 
 
 def write_considered(path: str | os.PathLike[str], ids: Iterable[Iterable[int]]) -> None:
@@ -338,4 +323,4 @@ def write_considered(path: str | os.PathLike[str], ids: Iterable[Iterable[int]])
             if not float(v).is_integer():
                 raise ValueError(f"sequence {n}: object id must be an integer, got {v!r}")
         lines.append(" ".join(str(int(v)) for v in seq) + "\n")
-    _atomic_write_text(Path(path), "".join(lines))
+    atomic_write_text(path, "".join(lines), fsync=True)  # a file users submit

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 import zipfile
 from collections.abc import Mapping
 from pathlib import Path
@@ -37,6 +36,7 @@ from typing import Final
 
 import numpy as np
 
+from ust_bench.atomic import atomic_open
 from ust_bench.data.argoverse import SkipSequence, read_av1_csv
 from ust_bench.data.spec import ARGOVERSE1
 from ust_bench.errors import InputError
@@ -178,16 +178,8 @@ def write_argoverse_predictions(
             arrays[PROB_PREFIX + seq] = _check_probs(None, PROB_PREFIX + seq, np.asarray(arr), len(arrays[seq]))
         except InputError as exc:
             raise ValueError(str(exc)) from None
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **arrays)
-        os.chmod(tmp, 0o644)  # mkstemp creates 0600
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_open(path, "wb") as fh:
+        np.savez(fh, **arrays)
     return path
 
 

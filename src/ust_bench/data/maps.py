@@ -33,6 +33,7 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
+from ust_bench.atomic import atomic_write_text
 from ust_bench.errors import InputError
 from ust_bench.geometry import (
     crop_polyline,
@@ -477,9 +478,7 @@ def write_av1_vector_map(path: str | Path, lane_map: LaneMap, city: str) -> Path
         out.extend(f'    <tag k="successor" v="{int(s)}" />' for s in lane.successors)
         out.append("  </way>")
     out.append("</ArgoverseVectorMap>")
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text("\n".join(out) + "\n", encoding="utf-8")
-    tmp.replace(path)
+    atomic_write_text(path, "\n".join(out) + "\n")
     return path
 
 

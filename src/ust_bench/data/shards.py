@@ -128,15 +128,6 @@ def cache_dir(cache_root: Path, spec: DatasetSpec, key: str) -> Path:
     return Path(cache_root) / spec.name / f"v{SCHEMA_VERSION}-{key}"
 
 
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write a text file atomically (temporary sibling + rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 @dataclass
 class _SplitWriter:
     """Streams one split's samples into part files of at most ROWS_PER_FILE rows."""

@@ -29,14 +29,14 @@ as in the real data. Everything is driven by one seed: the same seed gives byte-
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Final
 
 import numpy as np
+
+from ust_bench.atomic import atomic_write_text
 
 SIM_DT: Final[float] = 0.1  # s; 10 Hz, the Argoverse rate, so a later Argoverse writer can use every step
 FRAME_DT: Final[float] = 0.5  # s; ApolloScape's 2 Hz (dataset-api readme)
@@ -878,18 +878,6 @@ def _format(rows: np.ndarray, n_fields: int) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="ascii", newline="\n") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def _check_common(seed: int, dropout: float) -> None:
     if seed < 0:
         raise ValueError(f"seed must be >= 0, got {seed}")
@@ -943,7 +931,7 @@ def write_apolloscape(
         ids[order[: int(seen.sum())]] = np.arange(1, int(seen.sum()) + 1)
         rows = _rows(tracks, cols, frame_ids, obs, ids, rng, noise)
         path = out_dir / f"result_{8000 + seed}_{k + 1}_frame.txt"
-        _atomic_write(path, _format(rows, 10))
+        atomic_write_text(path, _format(rows, 10))
         paths.append(path)
     return paths
 
@@ -1009,7 +997,7 @@ def write_apolloscape_test(out_dir: Path, *, n_sequences: int = 40, seed: int = 
     test_path = out_dir / "prediction_test.txt"
     gt_path = out_dir / "prediction_gt.txt"
     cons_path = out_dir / "considered_objects.txt"
-    _atomic_write(test_path, _format(np.concatenate(test_rows), 10))
-    _atomic_write(gt_path, _format(np.concatenate(gt_rows), 5))
-    _atomic_write(cons_path, "".join(" ".join(str(i) for i in c.tolist()) + "\n" for c in considered))
+    atomic_write_text(test_path, _format(np.concatenate(test_rows), 10))
+    atomic_write_text(gt_path, _format(np.concatenate(gt_rows), 5))
+    atomic_write_text(cons_path, "".join(" ".join(str(i) for i in c.tolist()) + "\n" for c in considered))
     return test_path, gt_path, cons_path

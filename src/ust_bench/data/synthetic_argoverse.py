@@ -54,15 +54,14 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
 import re
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Final
 
 import numpy as np
 
+from ust_bench.atomic import atomic_write_text
 from ust_bench.data.maps import AV1_CITY_IDS, LaneMap, LaneSegment, write_av1_vector_map
 from ust_bench.data.spec import ARGOVERSE1
 from ust_bench.data.synthetic import (
@@ -644,19 +643,6 @@ def _sequence_lines(
 
 
 # --------------------------------------------------------------------------------------------------- writers
-def _atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
-            fh.write(text)
-        os.chmod(tmp, 0o644)  # mkstemp creates 0600; data files are meant to be shared
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def av2_map_json_name(city: str) -> str:
     """File name of the synthetic city map in the AV2 format, e.g. ``log_map_archive_PIT_10314.json``.
 
@@ -723,7 +709,7 @@ def write_av2_map_json(path: str | Path, lane_map: LaneMap, *, z: float = 0.0, l
             "successors": [int(s) for s in lane.successors],
         }
     doc = {"drivable_areas": {}, "lane_segments": segments, "pedestrian_crossings": {}}
-    _atomic_write_text(path, json.dumps(doc))
+    atomic_write_text(path, json.dumps(doc))
     return path
 
 
@@ -769,7 +755,7 @@ def write_argoverse(out_dir: Path, *, n_sequences: int = 300, seed: int = 0, cit
             lanes.update(_scene_lanes(scene.road, scene.junction, scene.turns, 9_600_000 + 1000 * index))
         for lines in seqs:
             name = f"{len(written) + 1}.csv"
-            _atomic_write_text(csv_dir / name, CSV_HEADER + "\n" + "\n".join(lines) + "\n")
+            atomic_write_text(csv_dir / name, CSV_HEADER + "\n" + "\n".join(lines) + "\n")
             written.add(name)
         index += 1
     for stale in csv_dir.iterdir():

@@ -40,6 +40,7 @@ import pyarrow as pa
 import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 
+from ust_bench.atomic import atomic_open
 from ust_bench.data.ngsim import COLUMNS, FEET_TO_M, FRAME_DT
 
 FT: Final[float] = FEET_TO_M  # m per ft; the reader multiplies by the same constant
@@ -433,10 +434,8 @@ def write_raw(columns: dict[str, np.ndarray], path: Path) -> Path:
         c = np.asarray(columns[name])
         arrays.append(pa.array(c.astype(np.int64) if c.dtype.kind in "iub" else np.round(c.astype(np.float64), 3)))
     table = pa.Table.from_arrays(arrays, names=list(RAW_COLUMNS))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    pacsv.write_csv(table, tmp, pacsv.WriteOptions(include_header=False, delimiter=" ", quoting_style="none"))
-    tmp.replace(path)
+    with atomic_open(path, "wb") as fh:
+        pacsv.write_csv(table, fh, pacsv.WriteOptions(include_header=False, delimiter=" ", quoting_style="none"))
     return path
 
 
