@@ -25,9 +25,9 @@ import numpy as np
 from ust_bench.data.argoverse import ARGOVERSE1, SkipSequence, read_av1_csv, read_av2_scenario
 from ust_bench.data.maps import candidate_centerlines, read_av2_map
 from ust_bench.data.windows import WindowParams, window_recording
+from ust_bench.paths import real_data_root
 
-REPO = Path(__file__).resolve().parents[1]
-DATA = Path(os.environ.get("UST_BENCH_DATA", REPO.parent / "shared" / "data"))
+DATA = real_data_root()
 AV2_DIR = DATA / "argoverse2" / "forecasting_scenarios" / "0a1e6f0a-1817-4a98-b02e-db8c9327d151"
 
 

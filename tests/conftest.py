@@ -12,15 +12,19 @@ from ust_bench.paths import real_data_root
 IN_CI = os.environ.get("CI", "").lower() == "true"
 
 
-def require_data(*parts: str) -> Path:
-    """Path under the real data root; skips locally and FAILS under CI=true when it is missing."""
-    path = real_data_root().joinpath(*parts)
+def require_path(path: Path) -> Path:
+    """``path`` if it exists; otherwise skip locally, and FAIL under CI=true (real data must be there)."""
     if not path.exists():
         msg = f"real data missing: {path} (set UST_BENCH_DATA)"
         if IN_CI:
             pytest.fail(msg)
         pytest.skip(msg)
     return path
+
+
+def require_data(*parts: str) -> Path:
+    """Path under the real data root (see :func:`require_path`)."""
+    return require_path(real_data_root().joinpath(*parts))
 
 
 @pytest.fixture

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import os
 import tracemalloc
 from collections import Counter
 from pathlib import Path
@@ -13,6 +12,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
+from conftest import require_path as _require
 from ust_bench.data.argoverse import (
     AV2_OBJECT_TYPES,
     SkipSequence,
@@ -23,21 +23,13 @@ from ust_bench.data.argoverse import (
 from ust_bench.data.spec import ARGOVERSE1, ARGOVERSE2, AV2_TYPE_MAP, AgentType
 from ust_bench.data.windows import WindowParams, window_recording
 from ust_bench.errors import InputError
+from ust_bench.paths import real_data_root
 
-REPO = Path(__file__).resolve().parents[1]
-DATA = Path(os.environ.get("UST_BENCH_DATA", REPO.parent / "shared" / "data"))
+DATA = real_data_root()
 AV1_DIR = DATA / "argoverse1" / "forecasting_sample"
 AV2_DIR = DATA / "argoverse2" / "forecasting_scenarios" / "0a1e6f0a-1817-4a98-b02e-db8c9327d151"
 AV2_SCENARIO = AV2_DIR / "scenario_0a1e6f0a-1817-4a98-b02e-db8c9327d151.parquet"
 HEADER = "TIMESTAMP,TRACK_ID,OBJECT_TYPE,X,Y,CITY_NAME"
-
-
-def _require(path: Path) -> Path:
-    if not path.exists():
-        if os.environ.get("CI") == "true":
-            pytest.fail(f"real data missing in CI: {path}")
-        pytest.skip(f"real data not found: {path}")
-    return path
 
 
 def _av1_files() -> list[Path]:

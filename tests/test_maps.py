@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from conftest import require_path as _require
 from ust_bench.data.argoverse import read_av2_scenario
 from ust_bench.data.maps import (
     LaneMap,
@@ -23,21 +23,13 @@ from ust_bench.data.maps import (
 )
 from ust_bench.errors import InputError
 from ust_bench.geometry import polyline_length, to_frenet
+from ust_bench.paths import real_data_root
 
-REPO = Path(__file__).resolve().parents[1]
-DATA = Path(os.environ.get("UST_BENCH_DATA", REPO.parent / "shared" / "data"))
+DATA = real_data_root()
 AV2_DIR = DATA / "argoverse2" / "forecasting_scenarios" / "0a1e6f0a-1817-4a98-b02e-db8c9327d151"
 AV2_MAP = AV2_DIR / "log_map_archive_0a1e6f0a-1817-4a98-b02e-db8c9327d151.json"
 AV2_SCENARIO = AV2_DIR / "scenario_0a1e6f0a-1817-4a98-b02e-db8c9327d151.parquet"
 VEHICLE_LANES = {"VEHICLE", "BUS"}
-
-
-def _require(path: Path) -> Path:
-    if not path.exists():
-        if os.environ.get("CI") == "true":
-            pytest.fail(f"real data missing in CI: {path}")
-        pytest.skip(f"real data not found: {path}")
-    return path
 
 
 @pytest.fixture(scope="module")

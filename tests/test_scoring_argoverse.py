@@ -4,15 +4,16 @@ from __future__ import annotations
 
 import csv
 import math
-import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+from conftest import require_path as _require
 from ust_bench.errors import InputError
 from ust_bench.metrics import MinADE, MinFDE, MissRate
+from ust_bench.paths import real_data_root
 from ust_bench.scoring_argoverse import (
     load_argoverse_predictions,
     read_argoverse_ground_truth,
@@ -21,18 +22,9 @@ from ust_bench.scoring_argoverse import (
     write_argoverse_predictions,
 )
 
-REPO = Path(__file__).resolve().parents[1]
-DATA = Path(os.environ.get("UST_BENCH_DATA", REPO.parent / "shared" / "data"))
+DATA = real_data_root()
 AV1_DIR = DATA / "argoverse1" / "forecasting_sample"
 HEADER = "TIMESTAMP,TRACK_ID,OBJECT_TYPE,X,Y,CITY_NAME"
-
-
-def _require(path: Path) -> Path:
-    if not path.exists():
-        if os.environ.get("CI") == "true":
-            pytest.fail(f"real data missing in CI: {path}")
-        pytest.skip(f"real data not found: {path}")
-    return path
 
 
 # ---------------------------------------------------------------------------------------------------------------
