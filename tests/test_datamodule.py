@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import torch
 
+from conftest import write_scene
 from ust_bench.data.batch import Batch
 from ust_bench.data.datamodule import DATAMODULES, ApolloScapeDataModule
 from ust_bench.data.dataset import ContiguousShardSampler, PointSetDataset
@@ -19,22 +20,6 @@ from ust_bench.data.schema import F_HAS_VEL, F_IS_TARGET, F_T, F_TYPE, F_VX, F_V
 from ust_bench.data.shards import MANIFEST, SplitArrays, read_split
 from ust_bench.data.spec import APOLLOSCAPE
 from ust_bench.data.windows import WindowParams
-
-
-def write_scene(path: Path, *, n_agents: int = 8, n_frames: int = 30, seed: int = 0, drop: float = 0.1) -> Path:
-    """Write an ApolloScape-format file of agents on straight lines (types cycling 1..5) with random dropouts."""
-    rng = np.random.default_rng(seed)
-    start = rng.uniform(-30.0, 30.0, size=(n_agents, 2))  # m
-    vel = rng.uniform(-3.0, 3.0, size=(n_agents, 2))  # m per frame
-    lines = []
-    for f in range(n_frames):
-        for a in range(n_agents):
-            if rng.random() < drop:
-                continue
-            x, y = start[a] + f * vel[a]
-            lines.append(f"{100 + f} {a + 1} {a % 5 + 1} {x:.3f} {y:.3f} 0.0 1.0 1.0 1.0 0.0")
-    path.write_text("\n".join(lines) + "\n")
-    return path
 
 
 @pytest.fixture

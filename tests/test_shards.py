@@ -16,6 +16,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+from conftest import write_scene
 from ust_bench.data import apolloscape
 from ust_bench.data.schema import NUM_POINT_FIELDS, POINT_FIELDS, SCHEMA_VERSION, sample_schema
 from ust_bench.data.shards import (
@@ -30,33 +31,6 @@ from ust_bench.data.shards import (
 )
 from ust_bench.data.spec import APOLLOSCAPE, AgentType
 from ust_bench.data.windows import Recording, SampleArrays, WindowParams, window_recording
-
-
-def write_scene(path: Path, *, n_agents: int = 8, n_frames: int = 30, seed: int = 0, drop: float = 0.1) -> Path:
-    """Write an ApolloScape-format (10-column) file of agents moving in straight lines with random dropouts.
-
-    Args:
-        path: file to write.
-        n_agents: agents, of types cycling 1..5.
-        n_frames: frames, ids starting at 100.
-        seed: numpy seed.
-        drop: probability that an observation is missing.
-
-    Returns:
-        ``path``.
-    """
-    rng = np.random.default_rng(seed)
-    start = rng.uniform(-30.0, 30.0, size=(n_agents, 2))  # m
-    vel = rng.uniform(-3.0, 3.0, size=(n_agents, 2))  # m per frame
-    lines = []
-    for f in range(n_frames):
-        for a in range(n_agents):
-            if rng.random() < drop:
-                continue
-            x, y = start[a] + f * vel[a]
-            lines.append(f"{100 + f} {a + 1} {a % 5 + 1} {x:.3f} {y:.3f} 0.0 1.0 1.0 1.0 0.0")
-    path.write_text("\n".join(lines) + "\n")
-    return path
 
 
 @pytest.fixture
