@@ -280,6 +280,17 @@ def read_av2_map(path: str | Path) -> LaneMap:
 # Argoverse 1 vector map XML
 
 
+def av1_city_id(city: str) -> int:
+    """The map id of an Argoverse 1 city (``PIT`` 10314, ``MIA`` 10316), which its map file names carry.
+
+    Raises:
+        ValueError: an unknown city.
+    """
+    if city not in AV1_CITY_IDS:
+        raise ValueError(f"unknown Argoverse 1 city {city!r}; expected one of {sorted(AV1_CITY_IDS)}")
+    return AV1_CITY_IDS[city]
+
+
 def av1_vector_map_name(city: str) -> str:
     """File name of a city's vector map, e.g. ``pruned_argoverse_PIT_10314_vector_map.xml``.
 
@@ -289,9 +300,7 @@ def av1_vector_map_name(city: str) -> str:
     Returns:
         The file name.
     """
-    if city not in AV1_CITY_IDS:
-        raise ValueError(f"unknown Argoverse 1 city {city!r}; expected one of {sorted(AV1_CITY_IDS)}")
-    return f"pruned_argoverse_{city}_{AV1_CITY_IDS[city]}_vector_map.xml"
+    return f"pruned_argoverse_{city}_{av1_city_id(city)}_vector_map.xml"
 
 
 def _parse_bool(path: Path, line: int, key: str, value: str) -> bool:

@@ -62,7 +62,7 @@ from typing import Final
 import numpy as np
 
 from ust_bench.atomic import atomic_write_text
-from ust_bench.data.maps import AV1_CITY_IDS, LaneMap, LaneSegment, write_av1_vector_map
+from ust_bench.data.maps import LaneMap, LaneSegment, av1_city_id, write_av1_vector_map
 from ust_bench.data.spec import ARGOVERSE1
 from ust_bench.data.synthetic import (
     KIND_FOLLOWER,
@@ -652,9 +652,7 @@ def av2_map_json_name(city: str) -> str:
     Returns:
         The file name.
     """
-    if city not in AV1_CITY_IDS:
-        raise ValueError(f"unknown Argoverse 1 city {city!r}; expected one of {sorted(AV1_CITY_IDS)}")
-    return f"log_map_archive_{city}_{AV1_CITY_IDS[city]}.json"
+    return f"log_map_archive_{city}_{av1_city_id(city)}.json"
 
 
 def _offset_line(cl: np.ndarray, d: float) -> np.ndarray:
