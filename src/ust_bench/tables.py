@@ -27,6 +27,12 @@ def _fmt(v: Any) -> str:
     return f"{v:.3f}" if isinstance(v, float) and abs(v) < 100 else f"{v}"
 
 
+def _source(record: dict[str, Any]) -> str:
+    """Where one of our rows comes from: split, data and date."""
+    data = record.get("data_label", record.get("data", "?"))
+    return f"ours: {record.get('split')} of {data} ({record.get('date', '')})"
+
+
 def latest_by_model(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """The newest record per (model, split, data), in first-seen order."""
     latest: dict[tuple[str, str, str], dict[str, Any]] = {}
@@ -46,8 +52,7 @@ def apolloscape_table(records: list[dict[str, Any]]) -> Table:
         t.add_row(name, "published: test leaderboard", *(_fmt(row[k]) for k, _ in APOLLO_COLUMNS), style="dim")
     for r in latest_by_model(records):
         m = r.get("metrics", {})
-        src = f"ours: {r.get('split')} of {r.get('data_label', r.get('data', '?'))} ({r.get('date', '')})"
-        t.add_row(r.get("model", "?"), src, *(_fmt(m.get(k)) for k, _ in APOLLO_COLUMNS))
+        t.add_row(r.get("model", "?"), _source(r), *(_fmt(m.get(k)) for k, _ in APOLLO_COLUMNS))
     return t
 
 
@@ -65,9 +70,10 @@ def argoverse_table(records: list[dict[str, Any]]) -> Table:
         t.add_row(name, "published: test", _fmt(row["min_ade"]), _fmt(row["min_fde"]), "-", "-", "-", style="dim")
     for r in latest_by_model(records):
         m = r.get("metrics", {})
-        src = f"ours: {r.get('split')} of {r.get('data_label', r.get('data', '?'))} ({r.get('date', '')})"
         t.add_row(
-            r.get("model", "?"), src, *(_fmt(m.get(k)) for k in ("min_ade", "min_fde", "miss_rate", "ade", "fde"))
+            r.get("model", "?"),
+            _source(r),
+            *(_fmt(m.get(k)) for k in ("min_ade", "min_fde", "miss_rate", "ade", "fde")),
         )
     return t
 
@@ -84,8 +90,7 @@ def ngsim_table(records: list[dict[str, Any]]) -> Table:
     for r in latest_by_model(records):
         rmse = r.get("metrics", {}).get("rmse") or []
         at = [rmse[s - 1] if len(rmse) >= s else None for s in (5, 10, 15, 20, 25)]
-        src = f"ours: {r.get('split')} of {r.get('data_label', r.get('data', '?'))} ({r.get('date', '')})"
-        t.add_row(r.get("model", "?"), src, *(_fmt(v) for v in at))
+        t.add_row(r.get("model", "?"), _source(r), *(_fmt(v) for v in at))
     return t
 
 
