@@ -45,6 +45,8 @@ from pathlib import Path
 from typing import Final
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.csv as pa_csv
 
 from ust_bench.data.windows import Recording
 from ust_bench.errors import InputError
@@ -254,26 +256,63 @@ def _block_error(text: str, path: Path, first_line: int, cause: Exception) -> In
     return InputError(path, first_line, None, f"cannot parse this block of lines: {cause}")
 
 
+_TAB_CR_TO_SPACE: Final[bytes] = bytes.maketrans(b"\t\r", b"  ")
+
+
+def _collapse_blanks(block: bytes) -> bytes:
+    """Normalise whitespace so that columns are separated by exactly one space: tabs and carriage returns become
+    spaces, every run of spaces becomes one, and leading and trailing ones go. Newlines (blank lines too) are kept,
+    so line numbers are unchanged. Vectorised over the bytes (about 300 MB/s)."""
+    if b"\t" in block or b"\r" in block:
+        block = block.translate(_TAB_CR_TO_SPACE)
+    u = np.frombuffer(block, dtype=np.uint8)  # [n]
+    blank = u == 32
+    keep = ~blank
+    keep[1:] |= ~blank[:-1] & (u[:-1] != 10)  # the first space after a token (the rest of its run goes)
+    v = u[keep]
+    blank = v == 32
+    blank[:-1] &= v[1:] == 10  # ... unless the line ends there (trailing spaces)
+    return v[~blank].tobytes()
+
+
+_CSV_READ = pa_csv.ReadOptions(column_names=list(COLUMNS), block_size=1 << 22, use_threads=True)
+_CSV_PARSE = pa_csv.ParseOptions(delimiter=" ", quote_char=False, ignore_empty_lines=True)
+_CSV_CONVERT = pa_csv.ConvertOptions(column_types=dict.fromkeys(COLUMNS, pa.float64()))
+
+
 def _parse_block(block: bytes, n_newlines: int, path: Path, first_line: int) -> tuple[np.ndarray, np.ndarray]:
-    """Parse whole lines of text into a [n, 18] float64 array and the 1-based line number of each row."""
-    text = block.decode("latin-1")
-    if len(text) <= 4 * n_newlines + 64 and not text.strip():  # only a short or sparse block can be all blank
+    """Parse whole lines of text into a [n, 18] float64 array and the 1-based line number of each row.
+
+    The fast path is Arrow's multi-threaded CSV parser on the whitespace-normalised block (about 1M rows/s on
+    2 cores); anything it rejects is re-parsed by ``np.loadtxt`` and, if that fails too, the bad line is located.
+    """
+    norm = _collapse_blanks(block)
+    if not norm.strip():
         return np.zeros((0, NUM_COLUMNS)), np.zeros(0, dtype=np.int64)
     try:
-        with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", message="loadtxt: input contained no data")
-            arr = np.loadtxt(io.StringIO(text), dtype=np.float64, comments=None, ndmin=2)
-    except ValueError as exc:
-        raise _block_error(text, path, first_line, exc) from None
-    if len(arr) == 0:
-        return np.zeros((0, NUM_COLUMNS)), np.zeros(0, dtype=np.int64)
-    if arr.shape[1] != NUM_COLUMNS:
-        raise _block_error(text, path, first_line, ValueError(f"{arr.shape[1]} columns"))
-    n_lines = n_newlines + (0 if text.endswith("\n") else 1)
+        table = pa_csv.read_csv(pa.py_buffer(norm), _CSV_READ, _CSV_PARSE, _CSV_CONVERT)
+        arr = np.empty((table.num_rows, NUM_COLUMNS))
+        for j, col in enumerate(table.columns):
+            arr[:, j] = col.to_numpy()  # nulls ("nan", "NA", ...) become NaN and are rejected as non-finite
+    except (pa.ArrowInvalid, ValueError):
+        text = block.decode("latin-1")
+        try:
+            with warnings.catch_warnings():
+                warnings.filterwarnings("ignore", message="loadtxt: input contained no data")
+                arr = np.loadtxt(io.StringIO(text), dtype=np.float64, comments=None, ndmin=2)
+        except ValueError as exc:
+            raise _block_error(text, path, first_line, exc) from None
+        if arr.shape[1] != NUM_COLUMNS:
+            raise _block_error(text, path, first_line, ValueError(f"{arr.shape[1]} columns")) from None
+    n_lines = n_newlines + (0 if block.endswith(b"\n") else 1)
     if n_lines == len(arr):
         lines = first_line + np.arange(len(arr), dtype=np.int64)
     else:  # blank lines present: number the non-blank ones
-        lines = np.array([first_line + i for i, ln in enumerate(text.split("\n")) if ln.strip()], dtype=np.int64)
+        starts = np.flatnonzero(np.frombuffer(norm, dtype=np.uint8) == 10) + 1  # [n_newlines] line starts
+        starts = np.concatenate([[0], starts])
+        ends = np.append(starts[1:] - 1, len(norm))
+        filled = np.flatnonzero(ends > starts)
+        lines = first_line + filled.astype(np.int64)
     return arr, lines
 
 
@@ -385,7 +424,7 @@ def iter_recordings(
     table: NgsimTable,
     *,
     splits: Sequence[str] = SPLITS,
-    chunk_frames: int = DEFAULT_CHUNK_FRAMES,
+    chunk_frames: int | None = DEFAULT_CHUNK_FRAMES,
 ) -> Iterator[LaneRecording]:
     """Emit a table as parity-stream recordings, one per (split, parity, time chunk) that holds samples.
 
@@ -396,12 +435,13 @@ def iter_recordings(
     Args:
         table: one parsed file.
         splits: which of ``SPLITS`` to emit.
-        chunk_frames: anchor frames per chunk (bounds memory; the samples do not depend on it).
+        chunk_frames: anchor frames per chunk (bounds memory; the samples do not depend on it); None emits one
+            recording per (split, parity), without chunks: every row once, as the lazy cache stores them.
 
     Yields:
         Recordings in split, parity, then time order.
     """
-    if chunk_frames < 1:
+    if chunk_frames is not None and chunk_frames < 1:
         raise ValueError(f"chunk_frames must be >= 1, got {chunk_frames}")
     for name in splits:
         if name not in SPLITS:
@@ -415,6 +455,9 @@ def iter_recordings(
             samp = table.sample[sel]
             if not samp.any():
                 continue
+            if chunk_frames is None:
+                yield _recording(table, sel, samp, name, parity, anchors=None)
+                continue
             lo, hi = int(frames[samp].min()), int(frames[samp].max())
             for f0 in range(lo, hi + 1, chunk_frames):
                 f1 = f0 + chunk_frames
@@ -422,28 +465,35 @@ def iter_recordings(
                 if not is_anchor.any():
                     continue
                 keep = (frames >= f0 - HIST_FRAMES) & (frames < f1 + FUT_FRAMES)
-                rows = sel[keep]
-                fr = table.frame[rows]
                 first_anchor = f0 + (parity - f0) % FRAME_STRIDE
-                yield LaneRecording(
-                    name=table.name,
-                    source=table.path,
-                    step=fr // FRAME_STRIDE,
-                    t=fr * FRAME_DT,
-                    track=table.vehicle[rows],
-                    raw_type=table.v_class[rows],
-                    x=table.x[rows],
-                    y=table.y[rows],
-                    targets=None,
-                    anchors=np.arange(first_anchor, f1, FRAME_STRIDE, dtype=np.int64) // FRAME_STRIDE,
-                    frame=fr,
-                    lane=table.lane[rows],
-                    segment=table.segment[rows],
-                    sample=is_anchor[keep],
-                    split=name,
-                    dataset_id=table.dataset_id,
-                    parity=parity,
-                )
+                anchors = np.arange(first_anchor, f1, FRAME_STRIDE, dtype=np.int64) // FRAME_STRIDE
+                yield _recording(table, sel[keep], is_anchor[keep], name, parity, anchors=anchors)
+
+
+def _recording(
+    table: NgsimTable, rows: np.ndarray, sample: np.ndarray, split: str, parity: int, anchors: np.ndarray | None
+) -> LaneRecording:
+    """The rows ``rows`` of a table (one split and parity, sorted by segment and frame) as a recording."""
+    fr = table.frame[rows]
+    return LaneRecording(
+        name=table.name,
+        source=table.path,
+        step=fr // FRAME_STRIDE,
+        t=fr * FRAME_DT,
+        track=table.vehicle[rows],
+        raw_type=table.v_class[rows],
+        x=table.x[rows],
+        y=table.y[rows],
+        targets=None,
+        anchors=anchors,
+        frame=fr,
+        lane=table.lane[rows],
+        segment=table.segment[rows],
+        sample=sample,
+        split=split,
+        dataset_id=table.dataset_id,
+        parity=parity,
+    )
 
 
 def read_ngsim(

@@ -19,7 +19,7 @@ import json
 import os
 import shutil
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Final
@@ -128,6 +128,33 @@ def cache_dir(cache_root: Path, spec: DatasetSpec, key: str) -> Path:
     return Path(cache_root) / spec.name / f"v{SCHEMA_VERSION}-{key}"
 
 
+@contextlib.contextmanager
+def staged_dir(final: Path) -> Iterator[Path]:
+    """A temporary sibling of ``final`` to write a prepared dataset into.
+
+    On a normal exit it replaces ``final`` in one rename (an existing complete copy is swapped out first); on any
+    error it is deleted, with ``final``'s parent if that is left empty, so a failed prepare leaves nothing that
+    looks prepared.
+    """
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = final.with_name(f".{final.name}.tmp-{os.getpid()}-{time.monotonic_ns()}")
+    try:
+        tmp.mkdir()
+        yield tmp
+        if final.exists():  # force: replace the old complete copy
+            old = final.with_name(f".{final.name}.old-{os.getpid()}")
+            os.replace(final, old)
+            os.replace(tmp, final)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        with contextlib.suppress(OSError):
+            final.parent.rmdir()  # only if empty: leave nothing behind from a failed first prepare
+        raise
+
+
 @dataclass
 class _SplitWriter:
     """Streams one split's samples into part files of at most ROWS_PER_FILE rows."""
@@ -205,13 +232,11 @@ def prepare(
     final = cache_dir(cache_root, spec, key)
     if (final / MANIFEST).is_file() and not force:
         return final, json.loads((final / MANIFEST).read_text()), True
-    final.parent.mkdir(parents=True, exist_ok=True)
-    tmp = final.with_name(f".{final.name}.tmp-{os.getpid()}-{time.monotonic_ns()}")
     t_start = time.perf_counter()
     sources: list[dict[str, Any]] = []
     skipped: dict[str, int] = {}
     split_stats: dict[str, Any] = {}
-    try:
+    with staged_dir(final) as tmp:
         writers: dict[str, _SplitWriter] = {}
         split_files: dict[str, set[str]] = {}
 
@@ -297,18 +322,6 @@ def prepare(
             "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         }
         (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2))
-        if final.exists():  # force: replace the old complete copy
-            old = final.with_name(f".{final.name}.old-{os.getpid()}")
-            os.replace(final, old)
-            os.replace(tmp, final)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, final)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        with contextlib.suppress(OSError):
-            final.parent.rmdir()  # only if empty: leave nothing behind from a failed first prepare
-        raise
     return final, manifest, False
 
 

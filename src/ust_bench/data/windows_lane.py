@@ -304,6 +304,35 @@ def _window_batch(
     out.fut_mask.append(fm)
 
 
+def lane_targets(
+    rec: LaneRecording,
+    spec: DatasetSpec = NGSIM,
+    params: LaneWindowParams = UST_CONTEXT,
+    rows: np.ndarray | None = None,
+) -> np.ndarray:
+    """The target rows of a recording: rows flagged ``sample`` (or ``rows``) with at least ``min_future`` valid
+    future steps in their own segment.
+
+    Args:
+        rec: the recording.
+        spec: gives ``fut_steps`` and the default ``min_future``.
+        params: may override ``min_future``.
+        rows: candidate rows, ascending; None takes every row flagged ``sample``.
+
+    Returns:
+        [k] int64 rows of ``rec``, ascending.
+    """
+    tgt = np.flatnonzero(rec.sample) if rows is None else np.asarray(rows, dtype=np.int64)
+    min_future = spec.min_future if params.min_future is None else params.min_future
+    if min_future > 1 and len(tgt):
+        ahead = tgt[:, None] + np.arange(1, spec.fut_steps + 1)[None, :]  # [k, Tf]
+        ac = np.clip(ahead, 0, len(rec) - 1)
+        ok = (ahead < len(rec)) & (rec.segment[ac] == rec.segment[tgt][:, None])
+        ok &= rec.step[ac] == rec.step[tgt][:, None] + np.arange(1, spec.fut_steps + 1)[None, :]
+        tgt = tgt[ok.sum(axis=1) >= min_future]
+    return tgt
+
+
 def window_lane_recording(
     rec: LaneRecording,
     spec: DatasetSpec = NGSIM,
@@ -330,14 +359,7 @@ def window_lane_recording(
         return out
     if not 0 < params.context_range < _KEY_PAD:
         raise ValueError(f"context range must be in (0, {_KEY_PAD}) m, got {params.context_range}")
-    tgt = np.flatnonzero(rec.sample) if rows is None else np.asarray(rows, dtype=np.int64)
-    min_future = spec.min_future if params.min_future is None else params.min_future
-    if min_future > 1 and len(tgt):
-        ahead = tgt[:, None] + np.arange(1, spec.fut_steps + 1)[None, :]  # [k, Tf]
-        ac = np.clip(ahead, 0, len(rec) - 1)
-        ok = (ahead < len(rec)) & (rec.segment[ac] == rec.segment[tgt][:, None])
-        ok &= rec.step[ac] == rec.step[tgt][:, None] + np.arange(1, spec.fut_steps + 1)[None, :]
-        tgt = tgt[ok.sum(axis=1) >= min_future]
+    tgt = lane_targets(rec, spec, params, rows)
     if len(tgt) == 0:
         return out
     if index is None:
