@@ -398,10 +398,20 @@ def test_ngsim_checkpoint_keeps_the_context_range_in_feet(
     assert Forecaster.load_from_checkpoint(ckpt).hparams.context_range == feet
     fresh = tmp_path / "eval_cache"
     monkeypatch.setenv("UST_BENCH_CACHE", str(fresh))
-    eval_json("ngsim", "--checkpoint", ckpt, "--raw", data["ngsim"], "--split", "val")
-    dm = DATAMODULES["ngsim"](raw=data["ngsim"], params=DATAMODULES["ngsim"].make_params(feet), cache_root=fresh)
-    assert (dm.resolve_dir() / "manifest.json").is_file()  # eval windowed with exactly the training box
-    assert len(list(fresh.glob("ngsim/v*"))) == 1
+    got = eval_json("ngsim", "--checkpoint", ckpt, "--raw", data["ngsim"], "--split", "val")
+    assert len(list(fresh.glob("ngsim/v*"))) == 1  # one prepared directory: the box is applied per batch
+    net, _, _ = runner.load_predictor(ckpt, None, 16, 25)
+    by_box = {}
+    for box in (90.0, 180.0):
+        dm = DATAMODULES["ngsim"](raw=data["ngsim"], params=DATAMODULES["ngsim"].make_params(box), cache_root=fresh)
+        dm.prepare_data()
+        dm.setup()
+        assert dm.resolve_dir() == next(fresh.glob("ngsim/v*"))  # both boxes read the same directory
+        values, count = runner.evaluate(net, dm.loader("val"), ["rmse"])
+        assert count == got["count"]
+        by_box[box] = [round(v, 4) for v in values["rmse"]]
+    assert [round(v, 4) for v in got["rmse"].values()] == [by_box[feet][i] for i in (4, 9, 14, 19, 24)]
+    assert by_box[90.0] != by_box[180.0]  # the boxes give the model different context
     from ust_bench.results import read_records
 
     assert read_records("ngsim")[-1]["model"] == ("UST" if feet == 90.0 else "UST-180")  # the paper's row names

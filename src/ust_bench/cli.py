@@ -170,7 +170,7 @@ def render_manifest(manifest: dict, directory: Path, reused: bool, seconds: floa
             split,
             str(st["files"]),
             f"{st['samples']:,}",
-            f"{st['points'] / max(st['samples'], 1):.1f}",
+            "per batch" if st["points"] is None else f"{st['points'] / max(st['samples'], 1):.1f}",
             *(f"{pt.get(k, 0):,}" for k in ("car", "truck", "pedestrian", "cyclist", "unknown")),
         )
     stdout.print(t)
@@ -180,6 +180,11 @@ def render_manifest(manifest: dict, directory: Path, reused: bool, seconds: floa
         + (f"skipped {sum(skipped.values())} ({skipped}); " if skipped else "")
         + f"{seconds:.2f} s"
     )
+    if manifest.get("layout") == "lane-recordings":
+        stdout.print(
+            "point sets are cut per batch from the stored rows, with the context box of train/eval "
+            "(--context-range): one prepared directory serves UST and UST-180"
+        )
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -524,7 +529,7 @@ def plot_cmd(
     try:
         model, name, _, dm = _predictor_with_data(dataset.value, checkpoint, None, raw, None, map_dir)
         ds = prediction_dataset(dm, _raw_arg(raw))
-        names = ds.data.meta.column("recording").to_pylist()
+        names = ds.meta.column("recording").to_pylist()
         if sequence not in names:
             shown = ", ".join(names[:10]) + (" ..." if len(names) > 10 else "")
             fail(f"sequence {sequence!r} not in the input; have: {shown}")

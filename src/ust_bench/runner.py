@@ -215,7 +215,7 @@ def evaluate(
     model: torch.nn.Module, loader: Any, metric_names: list[str], **metric_kw: Any
 ) -> tuple[dict[str, Any], int]:
     """Score a model with registry metrics; returns ({name: value}, sample count)."""
-    fut_steps = loader.dataset.data.fut.shape[1]
+    fut_steps = loader.dataset.fut_steps
     metrics = build_metrics(metric_names, **(metric_kwargs(metric_names, fut_steps) | metric_kw))
     model.eval()
     count = 0
@@ -266,7 +266,7 @@ def predict_submission(
             traj = torch.gather(pred.traj, 1, order[..., None, None].expand_as(pred.traj))  # [B, K, Tf, 2]
             worlds.append(batch.to_world(traj).numpy())  # [B, K, Tf, 2] float64
             probs.append(torch.gather(prob, 1, order).numpy())  # [B, K]
-    return SUBMISSION_WRITERS[dataset](np.concatenate(worlds), np.concatenate(probs), ds.data.meta, dm.spec, out_dir)
+    return SUBMISSION_WRITERS[dataset](np.concatenate(worlds), np.concatenate(probs), ds.meta, dm.spec, out_dir)
 
 
 def _write_argoverse(world, prob, meta, spec, out_dir: Path) -> list[Path]:

@@ -16,7 +16,7 @@ from typing import Any, ClassVar
 import lightning as L
 import numpy as np
 import pyarrow as pa
-from torch.utils.data import DataLoader, DistributedSampler
+from torch.utils.data import DataLoader, Dataset, DistributedSampler
 
 from ust_bench import paths
 from ust_bench.data import apolloscape
@@ -137,12 +137,6 @@ class PointSetDataModule(L.LightningDataModule):
         """The default context range, in the unit of ``context_option``."""
         return float(cls.spec.context_range)
 
-    def window(self) -> Callable[[Recording, DatasetSpec, Any], Any]:
-        """The windowing function: the generic one, unless a dataset's protocol needs its own."""
-        from ust_bench.data.windows import window_recording
-
-        return window_recording
-
     def run_prepare(
         self,
         splits: dict[str, list[Path]] | None = None,
@@ -159,7 +153,6 @@ class PointSetDataModule(L.LightningDataModule):
             progress=progress,
             extra=self.extra(),
             lanes=self.lanes_hook(),
-            window=self.window(),
         )
 
     def prepare_data(self, progress: Callable[[Path], None] | None = None) -> None:
@@ -183,18 +176,20 @@ class PointSetDataModule(L.LightningDataModule):
         assert self.manifest is not None, "call setup() first"
         return [s for s, st in self.manifest["splits"].items() if st["samples"] > 0]
 
-    def dataset(self, split: str) -> PointSetDataset:
-        """The dataset of one split, or of every split for ``"all"``."""
+    def dataset(self, split: str) -> Dataset:
+        """The dataset of one split, or of every split for ``"all"`` (batches come from ``__getitems__``)."""
         if split not in self._datasets:
-            if split == "all":
-                parts = [read_split(self._dir / s) for s in self.manifest["splits"]]
-                self._datasets[split] = PointSetDataset(concat_splits(parts))
-            else:
-                if split not in self.manifest["splits"]:
-                    raise KeyError(f"split {split!r} not in {self._dir}; available: {list(self.manifest['splits'])}")
-                augment = self.augment_rotation and split == "train"
-                self._datasets[split] = PointSetDataset(self._dir / split, augment_rotation=augment, seed=self.seed)
+            if split != "all" and split not in self.manifest["splits"]:
+                raise KeyError(f"split {split!r} not in {self._dir}; available: {list(self.manifest['splits'])}")
+            names = list(self.manifest["splits"]) if split == "all" else [split]
+            self._datasets[split] = self.open_splits(names, augment=self.augment_rotation and split == "train")
         return self._datasets[split]
+
+    def open_splits(self, names: list[str], augment: bool) -> Dataset:
+        """Load prepared splits as one dataset (several for ``"all"``)."""
+        if len(names) == 1:
+            return PointSetDataset(self._dir / names[0], augment_rotation=augment, seed=self.seed)
+        return PointSetDataset(concat_splits([read_split(self._dir / s) for s in names]))
 
     def _world(self) -> tuple[int, int]:
         trainer = getattr(self, "trainer", None)
@@ -365,7 +360,7 @@ def _read_ngsim(path: Path) -> Any:
 
 
 def _ngsim_splits(files: list[Path]) -> dict[str, list[Path]]:
-    from ust_bench.data.shards import READER_SPLITS
+    from ust_bench.data.lane_shards import READER_SPLITS
 
     return {READER_SPLITS: sorted(files)}  # the split is by vehicle id within each file (conv-social-pooling)
 
@@ -380,7 +375,11 @@ def _ngsim_discover(raw: Any) -> list[Path]:
 
 class NgsimDataModule(PointSetDataModule):
     """NGSIM US-101/I-80 under the conv-social-pooling protocol: 16 history and 25 future steps at 5 Hz, split by
-    vehicle id within each file, UST's lane-box context (``--context-range`` in feet: 90 UST, 180 UST-180)."""
+    vehicle id within each file, UST's lane-box context (``--context-range`` in feet: 90 UST, 180 UST-180).
+
+    Prepared data is the recordings and a sample index (:mod:`ust_bench.data.lane_shards`); point sets are cut per
+    batch with ``params``' box, so UST and UST-180 share one prepared directory.
+    """
 
     spec = NGSIM
     reader = Reader(_ngsim_discover, _ngsim_splits, _read_ngsim)
@@ -400,10 +399,44 @@ class NgsimDataModule(PointSetDataModule):
     def default_context(cls) -> float:
         return 90.0
 
-    def window(self) -> Callable[[Recording, DatasetSpec, Any], Any]:
-        from ust_bench.data.windows_lane import window_lane_recording
+    def files(self, splits: dict[str, list[Path]] | None = None) -> list[Path]:
+        assert self.raw is not None or splits is not None
+        chosen = self.splits() if splits is None else splits
+        return sorted({p for paths in chosen.values() for p in paths})
 
-        return window_lane_recording
+    def resolve_dir(self) -> Path:
+        from ust_bench.data.lane_shards import lane_cache_dir
+
+        if self.data_dir is not None:
+            return self.data_dir
+        return lane_cache_dir(self.cache_root, self.files(), self.params, self.spec)
+
+    def run_prepare(
+        self,
+        splits: dict[str, list[Path]] | None = None,
+        params: Any = None,
+        progress: Callable[[Path], None] | None = None,
+    ) -> tuple[Path, dict[str, Any], bool]:
+        """Parse the raw files into recordings and a sample index (or find them prepared)."""
+        from ust_bench.data import ngsim
+        from ust_bench.data.lane_shards import prepare_lane_shards
+
+        files = self.files(splits)
+        ids = ngsim.dataset_ids(files)
+        return prepare_lane_shards(
+            files,
+            lambda path: ngsim.read_table(path, dataset_id=ids[path]),
+            self.cache_root,
+            params or self.params,
+            spec=self.spec,
+            progress=progress,
+        )
+
+    def open_splits(self, names: list[str], augment: bool) -> Dataset:
+        from ust_bench.data.lane_shards import LaneSampleDataset, read_lane_split
+
+        splits = [read_lane_split(self._dir, s) for s in names]
+        return LaneSampleDataset(splits, self.params, spec=self.spec, augment_rotation=augment, seed=self.seed)
 
 
 DATAMODULES["ngsim"] = NgsimDataModule

@@ -11,6 +11,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import torch
 from torch.utils.data import Dataset, Sampler
 
@@ -29,9 +30,8 @@ class PointSetDataset(Dataset):
 
     Args:
         source: a split directory of part files, or already decoded arrays.
-        augment_rotation: rotate each sample by a uniform random angle about its origin (training only). The
-            scene is rotated as a whole (points, velocities, history, future), so it is a symmetry of the task
-            whenever the target frame is not heading-aligned.
+        augment_rotation: rotate each sample by a uniform random angle about its origin (training only; see
+            :func:`gather_batch`).
         seed: seed of the augmentation generator.
     """
 
@@ -47,57 +47,78 @@ class PointSetDataset(Dataset):
         return self.__getitems__([index])
 
     def __getitems__(self, indices: Sequence[int]) -> Batch:
-        d = self.data
         idx = np.asarray(indices, dtype=np.int64)  # [B]
-        starts = d.offsets[idx]  # [B]
-        counts = d.offsets[idx + 1] - starts  # [B]
-        b = len(idx)
-        total = int(counts.sum())
-        first = np.zeros(b, dtype=np.int64)
-        np.cumsum(counts[:-1], out=first[1:])
-        gather = np.repeat(starts - first, counts) + np.arange(total)  # [P] rows of the flat point table
-        points = d.points[gather]  # [P, F]
-        point_sample = np.repeat(np.arange(b), counts)  # [P]
-        hist, fut = d.hist[idx], d.fut[idx]  # [B, Th, 2], [B, Tf, 2]
-        heading = d.heading[idx].copy()  # [B]
-        lane_kw: dict[str, torch.Tensor] = {}
-        lanes = oracle = None
-        if d.lanes is not None:
-            lanes, oracle = d.lanes.lanes[idx], d.lanes.oracle[idx]  # [B, L, S, 2], [B, S, 2]
-            n_lanes = d.lanes.num_lanes[idx]  # [B]
-            lane_kw["lane_mask"] = torch.from_numpy(np.arange(lanes.shape[1])[None, :] < n_lanes[:, None])
-            lane_kw["has_oracle"] = torch.from_numpy(d.lanes.has_oracle[idx])
-        if self.augment_rotation:
-            theta = self.rng.uniform(-math.pi, math.pi, size=b)  # [B]
-            c, s = np.cos(theta).astype(np.float32), np.sin(theta).astype(np.float32)
-            pc, ps = c[point_sample], s[point_sample]  # [P]
-            points = points.copy()
-            for fx, fy in ((F_X, F_Y), (F_VX, F_VY)):
-                x, y = points[:, fx].copy(), points[:, fy]
-                points[:, fx] = pc * x - ps * y
-                points[:, fy] = ps * x + pc * y
-            hist = _rotate(hist, c, s)
-            fut = _rotate(fut, c, s)
-            if lanes is not None:
-                b_, l_, s_, _ = lanes.shape
-                lanes = _rotate(lanes.reshape(b_, l_ * s_, 2), c, s).reshape(b_, l_, s_, 2)
-                oracle = _rotate(oracle, c, s)
-            heading = heading - theta.astype(np.float32)  # keeps to_world exact for the rotated frame
-        return Batch(
-            points=torch.from_numpy(np.ascontiguousarray(points)),
-            point_sample=torch.from_numpy(point_sample),
-            hist=torch.from_numpy(np.ascontiguousarray(hist)),
-            hist_mask=torch.from_numpy(d.hist_mask[idx]),
-            fut=torch.from_numpy(np.ascontiguousarray(fut)),
-            fut_mask=torch.from_numpy(d.fut_mask[idx]),
-            agent_type=torch.from_numpy(d.agent_type[idx]),
-            sample_id=torch.from_numpy(idx),
-            origin=torch.from_numpy(d.origin[idx]),
-            heading=torch.from_numpy(heading),
-            lanes=None if lanes is None else torch.from_numpy(np.ascontiguousarray(lanes)),
-            oracle_lane=None if oracle is None else torch.from_numpy(np.ascontiguousarray(oracle)),
-            **lane_kw,
-        )
+        return gather_batch(self.data, idx, idx, self.rng if self.augment_rotation else None)
+
+    @property
+    def meta(self) -> pa.Table:
+        """Per-sample ids: sample_id, recording, track_id, frame, raw_type, t0 (maps predictions to raw ids)."""
+        return self.data.meta
+
+    @property
+    def fut_steps(self) -> int:
+        return int(self.data.fut.shape[1])
+
+
+def gather_batch(d: SplitArrays, idx: np.ndarray, sample_id: np.ndarray, rng: np.random.Generator | None) -> Batch:
+    """Gather samples ``idx`` of decoded arrays into one packed batch.
+
+    Args:
+        d: decoded samples (a split, or one batch's freshly windowed samples).
+        idx: [B] rows of ``d``, in batch order.
+        sample_id: [B] ids the batch reports (``Batch.sample_id``).
+        rng: when given, rotate each sample by a uniform random angle about its origin (training augmentation).
+            The scene is rotated as a whole (points, velocities, history, future, lanes), so it is a symmetry of
+            the task whenever the target frame is not heading-aligned.
+    """
+    starts = d.offsets[idx]  # [B]
+    counts = d.offsets[idx + 1] - starts  # [B]
+    b = len(idx)
+    total = int(counts.sum())
+    first = np.zeros(b, dtype=np.int64)
+    np.cumsum(counts[:-1], out=first[1:])
+    gather = np.repeat(starts - first, counts) + np.arange(total)  # [P] rows of the flat point table
+    points = d.points[gather]  # [P, F]
+    point_sample = np.repeat(np.arange(b), counts)  # [P]
+    hist, fut = d.hist[idx], d.fut[idx]  # [B, Th, 2], [B, Tf, 2]
+    heading = d.heading[idx].copy()  # [B]
+    lane_kw: dict[str, torch.Tensor] = {}
+    lanes = oracle = None
+    if d.lanes is not None:
+        lanes, oracle = d.lanes.lanes[idx], d.lanes.oracle[idx]  # [B, L, S, 2], [B, S, 2]
+        n_lanes = d.lanes.num_lanes[idx]  # [B]
+        lane_kw["lane_mask"] = torch.from_numpy(np.arange(lanes.shape[1])[None, :] < n_lanes[:, None])
+        lane_kw["has_oracle"] = torch.from_numpy(d.lanes.has_oracle[idx])
+    if rng is not None:
+        theta = rng.uniform(-math.pi, math.pi, size=b)  # [B]
+        c, s = np.cos(theta).astype(np.float32), np.sin(theta).astype(np.float32)
+        pc, ps = c[point_sample], s[point_sample]  # [P]
+        for fx, fy in ((F_X, F_Y), (F_VX, F_VY)):  # points is a fresh copy (fancy indexing)
+            x, y = points[:, fx].copy(), points[:, fy]
+            points[:, fx] = pc * x - ps * y
+            points[:, fy] = ps * x + pc * y
+        hist = _rotate(hist, c, s)
+        fut = _rotate(fut, c, s)
+        if lanes is not None:
+            b_, l_, s_, _ = lanes.shape
+            lanes = _rotate(lanes.reshape(b_, l_ * s_, 2), c, s).reshape(b_, l_, s_, 2)
+            oracle = _rotate(oracle, c, s)
+        heading = heading - theta.astype(np.float32)  # keeps to_world exact for the rotated frame
+    return Batch(
+        points=torch.from_numpy(np.ascontiguousarray(points)),
+        point_sample=torch.from_numpy(point_sample),
+        hist=torch.from_numpy(np.ascontiguousarray(hist)),
+        hist_mask=torch.from_numpy(d.hist_mask[idx]),
+        fut=torch.from_numpy(np.ascontiguousarray(fut)),
+        fut_mask=torch.from_numpy(d.fut_mask[idx]),
+        agent_type=torch.from_numpy(d.agent_type[idx]),
+        sample_id=torch.from_numpy(np.asarray(sample_id, dtype=np.int64)),
+        origin=torch.from_numpy(d.origin[idx]),
+        heading=torch.from_numpy(heading),
+        lanes=None if lanes is None else torch.from_numpy(np.ascontiguousarray(lanes)),
+        oracle_lane=None if oracle is None else torch.from_numpy(np.ascontiguousarray(oracle)),
+        **lane_kw,
+    )
 
 
 def _rotate(xy: np.ndarray, c: np.ndarray, s: np.ndarray) -> np.ndarray:

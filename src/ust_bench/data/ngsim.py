@@ -38,8 +38,10 @@ data rules; :mod:`ust_bench.data.windows_lane` cuts the samples. Every choice, a
 from __future__ import annotations
 
 import io
+import os
 import warnings
 from collections.abc import Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Final
@@ -259,12 +261,8 @@ def _block_error(text: str, path: Path, first_line: int, cause: Exception) -> In
 _TAB_CR_TO_SPACE: Final[bytes] = bytes.maketrans(b"\t\r", b"  ")
 
 
-def _collapse_blanks(block: bytes) -> bytes:
-    """Normalise whitespace so that columns are separated by exactly one space: tabs and carriage returns become
-    spaces, every run of spaces becomes one, and leading and trailing ones go. Newlines (blank lines too) are kept,
-    so line numbers are unchanged. Vectorised over the bytes (about 300 MB/s)."""
-    if b"\t" in block or b"\r" in block:
-        block = block.translate(_TAB_CR_TO_SPACE)
+def _collapse_piece(block: bytes | memoryview) -> bytes:
+    """:func:`_collapse_blanks` of whole lines without tabs or CRs (the piece starts at a line start)."""
     u = np.frombuffer(block, dtype=np.uint8)  # [n]
     blank = u == 32
     keep = ~blank
@@ -275,25 +273,73 @@ def _collapse_blanks(block: bytes) -> bytes:
     return v[~blank].tobytes()
 
 
+#: Bytes of text one thread normalises at a time.
+_COLLAPSE_PIECE: Final[int] = 1 << 22
+_POOL: list[ThreadPoolExecutor] = []
+
+
+def _collapse_blanks(block: bytes) -> bytes:
+    """Normalise whitespace so that columns are separated by exactly one space: tabs and carriage returns become
+    spaces, every run of spaces becomes one, and leading and trailing ones go. Newlines (blank lines too) are kept,
+    so line numbers are unchanged. Vectorised over the bytes, in pieces of whole lines on all cores (numpy releases
+    the GIL): about 400 MB/s on 2 cores."""
+    if b"\t" in block or b"\r" in block:
+        block = block.translate(_TAB_CR_TO_SPACE)
+    cuts = [0]
+    while len(block) - cuts[-1] > _COLLAPSE_PIECE:
+        nl = block.find(b"\n", cuts[-1] + _COLLAPSE_PIECE)
+        if nl < 0:
+            break
+        cuts.append(nl + 1)
+    if len(cuts) == 1:
+        return _collapse_piece(block)
+    if not _POOL:
+        _POOL.append(ThreadPoolExecutor(max_workers=min(4, os.cpu_count() or 1), thread_name_prefix="ngsim-ws"))
+    view = memoryview(block)
+    pieces = [view[a:b] for a, b in zip(cuts, [*cuts[1:], len(block)], strict=True)]
+    return b"".join(_POOL[0].map(_collapse_piece, pieces))
+
+
 _CSV_READ = pa_csv.ReadOptions(column_names=list(COLUMNS), block_size=1 << 22, use_threads=True)
 _CSV_PARSE = pa_csv.ParseOptions(delimiter=" ", quote_char=False, ignore_empty_lines=True)
-_CSV_CONVERT = pa_csv.ConvertOptions(column_types=dict.fromkeys(COLUMNS, pa.float64()))
+#: No null markers: an empty field (a doubled separator) is an error, not a NaN; "nan"/"inf" parse as floats and are
+#: then rejected as non-finite by name.
+_CSV_CONVERT = pa_csv.ConvertOptions(
+    column_types=dict.fromkeys(COLUMNS, pa.float64()), null_values=[], strings_can_be_null=False
+)
+
+
+def _single_spaced(block: bytes) -> bool:
+    """Whether the block's first line is already normalised (one space between columns, none around), as the
+    synthetic files are; then the block is parsed as it is, and only a parse error falls back to normalising.
+    Padded files (NGSIM's own) are normalised at once."""
+    end = block.find(b"\n")
+    line = block[: end if end >= 0 else len(block)]
+    return bool(line) and line[:1] != b" " and line[-1:] != b" " and not any(c in line for c in (b"  ", b"\t", b"\r"))
 
 
 def _parse_block(block: bytes, n_newlines: int, path: Path, first_line: int) -> tuple[np.ndarray, np.ndarray]:
     """Parse whole lines of text into a [n, 18] float64 array and the 1-based line number of each row.
 
-    The fast path is Arrow's multi-threaded CSV parser on the whitespace-normalised block (about 1M rows/s on
-    2 cores); anything it rejects is re-parsed by ``np.loadtxt`` and, if that fails too, the bad line is located.
+    The fast path is Arrow's multi-threaded CSV parser on the block, whitespace-normalised unless it is single-spaced
+    already (about 1.5M rows/s on 2 cores, 1M with normalising); anything it rejects is re-parsed by ``np.loadtxt``
+    and, if that fails too, the bad line is located.
     """
-    norm = _collapse_blanks(block)
-    if not norm.strip():
+    norm = block if _single_spaced(block) else _collapse_blanks(block)
+    if len(norm) <= 4 * n_newlines + 64 and not norm.strip():  # only a short or sparse block can be all blank
         return np.zeros((0, NUM_COLUMNS)), np.zeros(0, dtype=np.int64)
     try:
-        table = pa_csv.read_csv(pa.py_buffer(norm), _CSV_READ, _CSV_PARSE, _CSV_CONVERT)
-        arr = np.empty((table.num_rows, NUM_COLUMNS))
+        try:
+            table = pa_csv.read_csv(pa.py_buffer(norm), _CSV_READ, _CSV_PARSE, _CSV_CONVERT)
+        except pa.ArrowInvalid:
+            if norm is not block:
+                raise
+            norm = _collapse_blanks(block)  # a padded or tabbed line further down
+            table = pa_csv.read_csv(pa.py_buffer(norm), _CSV_READ, _CSV_PARSE, _CSV_CONVERT)
+        cols = np.empty((NUM_COLUMNS, table.num_rows))  # column-major: each column is one contiguous copy
         for j, col in enumerate(table.columns):
-            arr[:, j] = col.to_numpy()  # nulls ("nan", "NA", ...) become NaN and are rejected as non-finite
+            cols[j] = col.to_numpy()
+        arr = cols.T  # [n, 18]
     except (pa.ArrowInvalid, ValueError):
         text = block.decode("latin-1")
         try:
@@ -304,6 +350,7 @@ def _parse_block(block: bytes, n_newlines: int, path: Path, first_line: int) -> 
             raise _block_error(text, path, first_line, exc) from None
         if arr.shape[1] != NUM_COLUMNS:
             raise _block_error(text, path, first_line, ValueError(f"{arr.shape[1]} columns")) from None
+        norm = _collapse_blanks(block)  # for the line numbering below
     n_lines = n_newlines + (0 if block.endswith(b"\n") else 1)
     if n_lines == len(arr):
         lines = first_line + np.arange(len(arr), dtype=np.int64)

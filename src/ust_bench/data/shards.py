@@ -36,9 +36,6 @@ from ust_bench.data.windows import Recording, SampleArrays, WindowParams, window
 ROW_GROUP: Final[int] = 2048  # samples per parquet row group: large enough to decode at >10M points/s
 ROWS_PER_FILE: Final[int] = 65536  # samples per part file; bounds the converter's memory
 MANIFEST: Final[str] = "manifest.json"
-#: Key of a ``splits`` dict whose files each hold several splits: the reader tags every recording with its split
-#: (``Recording.split``), as NGSIM's protocol splits by vehicle id within each file.
-READER_SPLITS: Final[str] = "(by reader)"
 #: Float columns do not repeat, so dictionary encoding only costs decode time; lz4 decodes faster than snappy.
 WRITE_OPTIONS: Final[dict[str, Any]] = {
     "row_group_size": ROW_GROUP,
@@ -208,7 +205,6 @@ def prepare(
     extra: dict[str, Any] | None = None,
     force: bool = False,
     lanes: Callable[[Recording, SampleArrays, int], pa.Table] | None = None,
-    window: Callable[[Recording, DatasetSpec, Any], SampleArrays] = window_recording,
 ) -> tuple[Path, dict[str, Any], bool]:
     """Convert raw files into shards, once.
 
@@ -223,7 +219,6 @@ def prepare(
         force: rebuild even if a complete cache exists.
         lanes: map hook: (recording, its samples, first sample_id) -> lane table rows (``data/lanes.py``);
             its parameters must be in ``extra``.
-        window: the windowing function (generic by default; NGSIM's lane-box rule is ``windows_lane``).
 
     Returns:
         (directory, manifest, reused): ``reused`` is True when a complete cache already existed.
@@ -238,7 +233,6 @@ def prepare(
     split_stats: dict[str, Any] = {}
     with staged_dir(final) as tmp:
         writers: dict[str, _SplitWriter] = {}
-        split_files: dict[str, set[str]] = {}
 
         def writer_for(split: str) -> _SplitWriter:
             if split not in writers:
@@ -247,12 +241,11 @@ def prepare(
                 )
             return writers[split]
 
-        for split in spec.splits:  # every split of the spec exists, possibly empty
-            if split in splits or READER_SPLITS in splits:
+        for split in spec.splits:  # every split of the spec that is asked for exists, possibly empty
+            if split in splits:
                 writer_for(split)
         for split, paths in splits.items():
-            if split != READER_SPLITS:
-                writer_for(split)
+            writer = writer_for(split)
             for path in paths:
                 ident = source_identity([path])[0]
                 try:
@@ -267,10 +260,7 @@ def prepare(
                 frames: set[int] = set()
                 agents: set[int] = set()
                 for rec in recs:
-                    target = getattr(rec, "split", None) or split
-                    writer = writer_for(target)
-                    split_files.setdefault(target, set()).add(str(path))
-                    arrays = window(rec, spec, params)
+                    arrays = window_recording(rec, spec, params)
                     first = writer.written + len(writer.pending)
                     writer.add(arrays, lanes(rec, arrays, first) if lanes is not None else None)
                     n_samples += len(arrays)
@@ -294,7 +284,7 @@ def prepare(
         for split, writer in writers.items():
             writer.flush()
             split_stats[split] = {
-                "files": len(split_files.get(split, splits.get(split, []))),
+                "files": len(splits.get(split, [])),
                 "samples": writer.written,
                 "points": writer.points,
                 "per_type": writer.per_type or {},
@@ -338,7 +328,7 @@ class SplitArrays:
     agent_type: np.ndarray  # [N] int64
     origin: np.ndarray  # [N, 2] float64
     heading: np.ndarray  # [N] float32
-    meta: pa.Table  # sample_id, recording, track_id, frame, raw_type, t0
+    meta: pa.Table | None  # sample_id, recording, track_id, frame, raw_type, t0 (None for one batch's samples)
     lanes: LaneArrays | None = None  # candidate centerlines, for datasets with maps
 
     def __len__(self) -> int:

@@ -419,12 +419,14 @@ def _to_columns(
     return {k: c[o] for k, c in cols.items()}
 
 
-def write_raw(columns: dict[str, np.ndarray], path: Path) -> Path:
+def write_raw(columns: dict[str, np.ndarray], path: Path, *, padded: bool = False) -> Path:
     """Write raw NGSIM columns as a whitespace-separated text file (no header), floats to 3 decimals.
 
     Args:
         columns: one [R] array per name in ``RAW_COLUMNS`` (NGSIM units: ft, ft/s, ft/s^2, ms, s).
         path: output file.
+        padded: separate columns by runs of 3 spaces and indent each line by 2, as NGSIM's own space-padded text
+            files do (the reader then normalises whitespace); default single spaces.
 
     Returns:
         ``path``.
@@ -434,8 +436,15 @@ def write_raw(columns: dict[str, np.ndarray], path: Path) -> Path:
         c = np.asarray(columns[name])
         arrays.append(pa.array(c.astype(np.int64) if c.dtype.kind in "iub" else np.round(c.astype(np.float64), 3)))
     table = pa.Table.from_arrays(arrays, names=list(RAW_COLUMNS))
+    options = pacsv.WriteOptions(include_header=False, delimiter=" ", quoting_style="none")
     with atomic_open(path, "wb") as fh:
-        pacsv.write_csv(table, fh, pacsv.WriteOptions(include_header=False, delimiter=" ", quoting_style="none"))
+        if not padded:
+            pacsv.write_csv(table, fh, options)
+            return path
+        buf = pa.BufferOutputStream()
+        pacsv.write_csv(table, buf, options)
+        text = buf.getvalue().to_pybytes()
+        fh.write(b"  " + text.replace(b" ", b"   ").replace(b"\n", b"\n  ").rstrip(b" "))
     return path
 
 
@@ -447,6 +456,7 @@ def write_ngsim(
     duration_s: float = 150.0,
     seed: int = 0,
     config: HighwayConfig | None = None,
+    padded: bool = False,
 ) -> Path:
     """Simulate a highway and write it as one raw NGSIM trajectory file ``out_dir / f"{name}.txt"``.
 
@@ -461,12 +471,13 @@ def write_ngsim(
         duration_s: simulated time in seconds.
         seed: random seed; same arguments, same bytes.
         config: road and traffic parameters.
+        padded: space-padded columns like NGSIM's own files (see :func:`write_raw`).
 
     Returns:
         The path of the written file.
     """
     cols = simulate(n_vehicles, duration_s, seed, config)
-    return write_raw(cols, Path(out_dir) / f"{name}.txt")
+    return write_raw(cols, Path(out_dir) / f"{name}.txt", padded=padded)
 
 
 #: Values written for the columns the derived I-80 extract dropped (see :func:`convert_derived_i80`).
