@@ -1,31 +1,37 @@
-"""NGSIM conversion speed and memory (issue 5, "Bad input and speed"): parse + window a >= 1M-row raw file.
+"""NGSIM conversion speed and memory (issue 5, "Bad input and speed") on a >= 1M-row raw file.
 
 Issue 5 targets >= 500k rows/s for parsing plus windowing on 2 cores (the 1.5 GB US-101 + I-80 set in under a
-minute; conv-social-pooling's MATLAB preprocessing takes about 36 hours). No raw NGSIM file exists here, so the input
-is a synthetic highway file in the raw format (``synthetic_highway.write_ngsim``), written once by a child process
-so that the simulation's memory does not count in this process's peak RSS.
+minute; conv-social-pooling's MATLAB preprocessing takes users about 36 hours). No raw NGSIM file exists here, so
+the input is a synthetic highway in the raw format (``synthetic_highway.write_ngsim``), written once by a child
+process so that the simulation's memory counts nowhere. Two layouts of the same rows are timed: ``single``
+(one space between columns, what our generator writes) and ``padded`` (runs of spaces and indented lines, as
+NGSIM's own text files are), since whitespace normalisation is a real part of the cost.
 
-Stages, timed separately in this process:
+What "windowing" means here: NGSIM is prepared lazily (``ust_bench.data.lane_shards``). ``prepare`` parses, applies
+the protocol (feet -> metres, split, segments, sample rule) and writes each recording's rows and the sample index;
+the point sets are cut per batch when training. So the benchmark times both halves:
 
-1. ``read_table``: streamed parse of the text (byte blocks), feet -> metres, sort check, split, segments, sample
-   rule.
-2. ``iter_recordings``: the (split, parity, time chunk) recordings.
-3. ``build_lane_index`` of every recording: all a lazy, per-batch windowing needs before training (the index plus
-   the sample rows; ``window_lane_recording(rec, rows=batch, index=...)`` then cuts one batch in milliseconds).
-4. ``window_lane_recording`` on every recording (UST +-90 ft, and UST-180 with ``--context-range 180``): the full
-   point sets are materialised, counted and dropped, as a shard writer would consume them chunk by chunk.
+1. ``prepare`` (the CLI's ``prepare ngsim``): parse + protocol + sample index + parquet, in a fresh child process
+   per layout, with that process's peak RSS. Its rows/s is compared with the 500k target.
+2. per-batch windowing (``LaneSampleDataset.__getitems__``) of random training batches of 128, UST (+-90 ft) and
+   UST-180 (+-180 ft), in samples/s, against the reference it must not slow down: a UST training step
+   (forward + backward + Adam, paper model) on the same batches, measured in the same run.
+3. opt-in ``--materialise``: windowing every sample at once (what a materialised point-set cache would have to do
+   before training), for comparison.
 
-Peak RSS (``resource.getrusage``) is printed after each stage. Usage::
+Usage::
 
-    python benchmarks/prepare_ngsim.py [--raw FILE] [--rows-target 1000000] [--context-range 90] [--json]
+    python benchmarks/prepare_ngsim.py [--raw FILE] [--rows-target 1000000] [--layout both] [--materialise] [--json]
 
-Exits 1 when the rows/s target is missed.
+Exits 1 when ``prepare`` misses the rows/s target on any layout.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing as mp
+import os
 import resource
 import subprocess
 import sys
@@ -34,11 +40,11 @@ import time
 from pathlib import Path
 from typing import Any, Final
 
-from ust_bench.data.ngsim import iter_recordings, read_table
-from ust_bench.data.windows_lane import LaneWindowParams, build_lane_index, window_lane_recording
+import numpy as np
 
 ROWS_TARGET_PER_S: Final[float] = 500_000.0  # issue 5: parsing + windowing on 2 cores
 ROWS_PER_VEHICLE: Final[float] = 320.0  # rows one synthetic vehicle contributes on the default road, roughly
+BATCH: Final[int] = 128  # the paper's batch size
 
 
 def peak_rss_mb() -> float:
@@ -46,72 +52,153 @@ def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def make_file(out_dir: Path, rows_target: int, seed: int) -> Path:
+def make_file(out_dir: Path, rows_target: int, seed: int, padded: bool) -> Path:
     """Write a synthetic raw file of at least ``rows_target`` rows in a child process; returns its path."""
     n_vehicles = int(rows_target / ROWS_PER_VEHICLE * 1.1) + 1
     duration = n_vehicles / 2.7  # the default demand: 400 vehicles in 150 s
     code = (
         "import sys; from pathlib import Path; from ust_bench.data.synthetic_highway import write_ngsim; "
-        f"print(write_ngsim(Path(sys.argv[1]), n_vehicles={n_vehicles}, duration_s={duration:.1f}, seed={seed}))"
+        f"print(write_ngsim(Path(sys.argv[1]), n_vehicles={n_vehicles}, duration_s={duration:.1f}, seed={seed}, "
+        f"padded={padded}))"
     )
     done = subprocess.run([sys.executable, "-c", code, str(out_dir)], check=True, capture_output=True, text=True)
     return Path(done.stdout.strip())
 
 
-def run(raw: Path, params: LaneWindowParams) -> dict[str, Any]:
-    """Time the three stages on one file."""
-    res: dict[str, Any] = {"file": str(raw), "bytes": raw.stat().st_size, "context_range_ft": params.context_range_ft}
+def _prepare_child(raw: str, cache: str, out: Any) -> None:
+    """Runs in a fresh process: time ``prepare`` alone and report its peak RSS."""
+    from ust_bench.data.datamodule import NgsimDataModule
+
+    dm = NgsimDataModule(raw=Path(raw), cache_root=Path(cache))
+    base_rss = peak_rss_mb()
+    t0 = time.perf_counter()
+    directory, manifest, reused = dm.run_prepare()
+    seconds = time.perf_counter() - t0
+    assert not reused
+    out.put({
+        "seconds": seconds,
+        "rows": manifest["totals"]["rows"],
+        "samples": {s: st["samples"] for s, st in manifest["splits"].items()},
+        "cache_mb": sum(p.stat().st_size for p in directory.rglob("*") if p.is_file()) / 2**20,
+        "rss_before_mb": base_rss,
+        "rss_peak_mb": peak_rss_mb(),
+        "directory": str(directory),
+    })  # fmt: skip
+
+
+def time_prepare(raw: Path, cache: Path) -> dict[str, Any]:
+    ctx = mp.get_context("spawn")
+    q = ctx.Queue()
+    p = ctx.Process(target=_prepare_child, args=(str(raw), str(cache), q))
+    p.start()
+    res = q.get()
+    p.join()
+    if p.exitcode != 0:
+        raise RuntimeError(f"prepare child exited with {p.exitcode}")
+    res["rows_per_s"] = res["rows"] / res["seconds"]
+    res["bytes"] = raw.stat().st_size
+    return res
+
+
+def time_batches(directory: Path, n_batches: int, seed: int) -> dict[str, Any]:
+    """Per-batch windowing of random training batches, and a UST training step on the same batches."""
+    import torch
+
+    from ust_bench.data.lane_shards import LaneSampleDataset, read_lane_split
+    from ust_bench.data.spec import NGSIM
+    from ust_bench.data.windows_lane import UST180_CONTEXT, UST_CONTEXT
+    from ust_bench.models import build_ust
+
+    t0 = time.perf_counter()
+    split = read_lane_split(directory, "train")
+    res: dict[str, Any] = {"load_train_s": time.perf_counter() - t0, "train_samples": len(split)}
+    rng = np.random.default_rng(seed)
+    picks = [rng.choice(len(split), BATCH, replace=False) for _ in range(n_batches)]
+    batches = None
+    for name, params in (("ust", UST_CONTEXT), ("ust180", UST180_CONTEXT)):
+        ds = LaneSampleDataset([split], params)
+        t0 = time.perf_counter()
+        for r in range(len(ds.recordings)):
+            ds.index(r)
+        res[f"{name}_index_s"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        got = [ds.__getitems__(p) for p in picks]
+        dt = time.perf_counter() - t0
+        res[f"{name}_window_ms_per_batch"] = dt / n_batches * 1e3
+        res[f"{name}_window_samples_per_s"] = n_batches * BATCH / dt
+        res[f"{name}_points_per_sample"] = sum(b.points.shape[0] for b in got) / (n_batches * BATCH)
+        if name == "ust":
+            batches = got
+    torch.manual_seed(seed)
+    model = build_ust(NGSIM.hist_steps, NGSIM.fut_steps)
+    model.train()
+    opt = torch.optim.Adam(model.parameters(), lr=3e-4, weight_decay=1e-4)
+
+    def step(b: Any) -> None:
+        opt.zero_grad(set_to_none=True)
+        model.loss(model(b), b).backward()
+        opt.step()
+
+    step(batches[0])  # warm-up
+    t0 = time.perf_counter()
+    for b in batches:
+        step(b)
+    dt = time.perf_counter() - t0
+    res["ust_train_samples_per_s"] = n_batches * BATCH / dt
+    res["window_share_of_step_pct"] = 100 * res["ust_window_ms_per_batch"] / (dt / n_batches * 1e3)
+    return res
+
+
+def time_materialise(raw: Path) -> dict[str, Any]:
+    """Window every sample of every recording at once (UST box), counting and dropping the point sets."""
+    from ust_bench.data.ngsim import iter_recordings, read_table
+    from ust_bench.data.windows_lane import UST_CONTEXT, window_lane_recording
+
     t0 = time.perf_counter()
     table = read_table(raw)
-    t1 = time.perf_counter()
-    res.update(rows=len(table), parse_s=t1 - t0, rss_after_parse_mb=peak_rss_mb())
-    recs = list(iter_recordings(table))
-    t2 = time.perf_counter()
-    res.update(recordings=len(recs), chunk_s=t2 - t1)
-    for rec in recs:
-        build_lane_index(rec)
-    t_index = time.perf_counter() - t2
-    res.update(index_s=t_index, index_path_rows_per_s=len(table) / (t1 - t0 + t2 - t1 + t_index))
-    t2 = time.perf_counter()
     samples = points = 0
-    for rec in recs:
-        out = window_lane_recording(rec, params=params)
+    for rec in iter_recordings(table):
+        out = window_lane_recording(rec, params=UST_CONTEXT)
         samples += len(out)
         points += sum(len(p) for p in out.points)
         del out
-    t3 = time.perf_counter()
-    rows = len(table)
-    res.update(
-        window_s=t3 - t2,
-        samples=samples,
-        points_per_sample=points / max(samples, 1),
-        rss_peak_mb=peak_rss_mb(),
-        parse_rows_per_s=rows / (t1 - t0),
-        window_rows_per_s=rows / (t3 - t2),
-        total_s=t3 - t0 - t_index,
-        total_rows_per_s=rows / (t3 - t0 - t_index),  # parse + chunk + materialised windows (index built inside)
-    )
-    return res
+    dt = time.perf_counter() - t0
+    return {"seconds": dt, "rows_per_s": len(table) / dt, "samples": samples, "float32_points_gb": points * 32 / 1e9}
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--raw", type=Path, default=None, help="raw NGSIM file (default: write a synthetic one)")
+    ap.add_argument("--raw", type=Path, default=None, help="a raw NGSIM file (default: write synthetic ones)")
     ap.add_argument("--rows-target", type=int, default=1_000_000, help="rows of the synthetic file")
-    ap.add_argument("--context-range", type=float, default=90.0, help="context half-range in ft (90 or 180)")
+    ap.add_argument("--layout", choices=("single", "padded", "both"), default="both", help="synthetic text layout")
+    ap.add_argument("--batches", type=int, default=40, help="random training batches for the per-batch figures")
+    ap.add_argument("--materialise", action="store_true", help="also window every sample at once")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args()
+    res: dict[str, Any] = {"target_rows_per_s": ROWS_TARGET_PER_S, "load_avg_1min_start": os.getloadavg()[0]}
     with tempfile.TemporaryDirectory() as tmp:
-        raw = args.raw or make_file(Path(tmp), args.rows_target, args.seed)
-        res = run(raw, LaneWindowParams(context_range_ft=args.context_range))
-    res["target_rows_per_s"] = ROWS_TARGET_PER_S
-    res["target_met"] = res["total_rows_per_s"] >= ROWS_TARGET_PER_S
+        layouts = ["given"] if args.raw else (["single", "padded"] if args.layout == "both" else [args.layout])
+        for layout in layouts:
+            raw = args.raw or make_file(Path(tmp) / layout, args.rows_target, args.seed, layout == "padded")
+            res[f"prepare_{layout}"] = time_prepare(raw, Path(tmp) / f"cache-{layout}")
+        first = layouts[0]
+        res["batches"] = time_batches(Path(res[f"prepare_{first}"]["directory"]), args.batches, args.seed)
+        if args.materialise:
+            raw = args.raw or Path(tmp) / first / "us101-0750-0805.txt"
+            res["materialise"] = time_materialise(raw)
+    res["load_avg_1min_end"] = os.getloadavg()[0]
+    res["target_met"] = all(res[f"prepare_{lay}"]["rows_per_s"] >= ROWS_TARGET_PER_S for lay in layouts)
     if args.json:
         print(json.dumps(res))
     else:
         for k, v in res.items():
-            print(f"{k:>22}: {v:,.3f}" if isinstance(v, float) else f"{k:>22}: {v}")
+            if isinstance(v, dict):
+                print(f"{k}:")
+                for kk, vv in v.items():
+                    print(f"  {kk:>28}: {vv:,.3f}" if isinstance(vv, float) else f"  {kk:>28}: {vv}")
+            else:
+                print(f"{k}: {v}")
     return 0 if res["target_met"] else 1
 
 

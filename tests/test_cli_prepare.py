@@ -113,3 +113,35 @@ def test_prepare_list_of_files_and_default_cache(apollo_train: Path, isolated_ho
     prepared = list((isolated_home / ".ust_bench_cache" / "apolloscape").iterdir())
     assert len(prepared) == 1 and (prepared[0] / "manifest.json").is_file()
     assert "files3," in squash(result.output)
+
+
+def test_prepare_ngsim_then_no_op_and_bad_file(tmp_path: Path) -> None:
+    """``prepare ngsim``: counts by split from the vehicle-id rule, rows counted once, point sets cut per batch;
+    a malformed file exits 2 naming file, line and column, with nothing written."""
+    import json
+
+    from ust_bench.data.synthetic_highway import write_ngsim
+
+    raw = tmp_path / "raw"
+    write_ngsim(raw, n_vehicles=60, duration_s=40, seed=0)
+    out = tmp_path / "out"
+    args = ["prepare", "ngsim", "--raw", str(raw), "--out", str(out)]
+    first = CliRunner().invoke(app, args)
+    assert first.exit_code == 0, first.output
+    (directory,) = (out / "ngsim").iterdir()
+    manifest = json.loads((directory / "manifest.json").read_text())
+    text = re.sub("[│┃]", "", squash(first.output))  # table cells run together
+    for split in ("train", "val", "test"):
+        assert f"{split}1{manifest['splits'][split]['samples']:,}perbatch" in text, split
+    rows = sum(len(line.split()) == 18 for line in (raw / "us101-0750-0805.txt").read_text().splitlines())
+    assert manifest["totals"]["rows"] == rows and f"rows{rows:,}" in text
+    assert "oneprepareddirectoryservesUSTandUST-180" in text
+    second = CliRunner().invoke(app, [*args, "--context-range", "180"])
+    assert second.exit_code == 0 and "(alreadyprepared:no-op)" in squash(second.output)
+    bad = raw / "i80-1600-1615.txt"
+    bad.write_text("1 2 3 4 5 6 7 8 9 10 2 12 13 2 15 16 17 18\n1 3 3 4 5 6 7 8 9 10 2 12 13 2 x 16 17 18\n")
+    out2 = tmp_path / "out2"
+    result = CliRunner().invoke(app, ["prepare", "ngsim", "--raw", str(raw), "--out", str(out2)])
+    assert result.exit_code == 2
+    assert squash(f"{bad}:2 [Preceding]") in squash(result.output)
+    assert files_under(out2) == []

@@ -8,8 +8,10 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+import torch
 
 from conftest import require_data
+from ust_bench.data.lane_shards import LaneSampleDataset, prepare_lane_shards, read_lane_split
 from ust_bench.data.ngsim import (
     COLUMNS,
     FEET_TO_M,
@@ -402,3 +404,101 @@ def test_derived_i80_extract_converts_and_windows(tmp_path: Path) -> None:
     res = _window_all(recs)
     assert len(res["frame"]) > 10_000 and res["fut_mask"][:, 0].all()
     assert {r.split for r in recs} == set(SPLITS)
+
+
+# ----------------------------------------------------------------------------------------------- prepared form
+
+
+def test_padded_and_mixed_layouts_parse_alike(tmp_path: Path) -> None:
+    """NGSIM's own files pad columns with runs of spaces; the fast path must normalise them, also when only a line
+    deep in a block is padded (the first line decides the fast path; the rest falls back)."""
+    cols = simulate(n_vehicles=30, duration_s=20.0, seed=2)
+    a = read_table(write_raw(cols, tmp_path / "a.txt"))
+    b = read_table(write_raw(cols, tmp_path / "b.txt", padded=True))
+    assert (tmp_path / "b.txt").read_bytes().startswith(b"  1   ")
+    lines = (tmp_path / "a.txt").read_bytes().split(b"\n")
+    lines[len(lines) // 2] = b"\t" + lines[len(lines) // 2].replace(b" ", b"  ") + b"  \r"
+    (tmp_path / "c.txt").write_bytes(b"\n".join(lines))
+    c = read_table(tmp_path / "c.txt")
+    for other in (b, c):
+        for f in ("vehicle", "frame", "x", "y", "lane", "v_class", "line", "sample", "split", "segment"):
+            assert np.array_equal(getattr(a, f), getattr(other, f)), f
+
+
+def test_empty_field_is_a_column_count_error(tmp_path: Path) -> None:
+    """A doubled separator must not parse as a missing (NaN) value: 17 values are reported as 17 columns."""
+    lines = [" ".join(str(int(v)) for v in r) for r in _track(1, range(1, 5))]
+    toks = lines[1].split()
+    lines[1] = " ".join(toks[:5]) + "  " + " ".join(toks[6:])  # 17 values, one double space
+    p = tmp_path / "gap.txt"
+    p.write_text("\n".join(lines) + "\n")
+    _expect_error(p, 2, "Time_Headway", "found 17")
+
+
+def _lazy(directory: Path, split: str | list[str], params: LaneWindowParams, **kw: object) -> LaneSampleDataset:
+    names = [split] if isinstance(split, str) else split
+    return LaneSampleDataset([read_lane_split(directory, s) for s in names], params, **kw)
+
+
+@pytest.mark.parametrize("params", [UST_CONTEXT, UST180_CONTEXT], ids=["ust90", "ust180"])
+def test_lazy_batches_equal_windowing_everything(small_highway: Path, tmp_path: Path, params: LaneWindowParams) -> None:
+    """Per-batch windowing from the prepared rows gives exactly the samples of windowing whole recordings."""
+    directory, manifest, _ = prepare_lane_shards([small_highway], read_table, tmp_path, params)
+    want = _window_all(list(iter_recordings(read_table(small_highway), splits=["train"], chunk_frames=47)), params)
+    key = {(int(v), int(f)): i for i, (v, f) in enumerate(zip(want["track_id"], want["frame"], strict=True))}
+    ds = _lazy(directory, "train", params)
+    assert len(ds) == len(key) == manifest["splits"]["train"]["samples"]
+    idx = np.random.default_rng(0).permutation(len(ds))[:700]  # random order, both parity recordings
+    assert len(np.unique(ds.sample_rec[idx])) == 2
+    batch = ds.__getitems__(idx)
+    assert np.array_equal(batch.sample_id.numpy(), idx)
+    meta = ds.meta.take(idx)
+    for j, (v, f) in enumerate(zip(meta["track_id"].to_pylist(), meta["frame"].to_pylist(), strict=True)):
+        i = key[(v, f)]
+        assert np.array_equal(batch.points[batch.point_sample == j].numpy(), want["points"][i]), (v, f)
+        for name, field in (("hist", "hist"), ("fut", "fut"), ("fut_mask", "fut_mask"), ("hist_mask", "hist_mask")):
+            assert np.array_equal(getattr(batch, name)[j].numpy(), want[field][i]), name
+        assert np.array_equal(batch.origin[j].numpy(), want["origin"][i])
+        assert int(batch.agent_type[j]) == int(want["agent_type"][i])
+
+
+def test_prepared_directory_is_shared_counted_once_and_reused(small_highway: Path, tmp_path: Path) -> None:
+    table = read_table(small_highway)
+    d90, m90, reused = prepare_lane_shards([small_highway], read_table, tmp_path, UST_CONTEXT)
+    d180, _, reused180 = prepare_lane_shards([small_highway], read_table, tmp_path, UST180_CONTEXT)
+    assert not reused and reused180 and d90 == d180  # the context box is applied per batch, not stored
+    assert m90["totals"]["rows"] == len(table) == sum(m90["splits"][s]["rows"] for s in SPLITS)  # no overlap
+    for code, s in enumerate(SPLITS):
+        st = m90["splits"][s]
+        assert st["samples"] == int(table.sample[table.split == code].sum()) == sum(st["per_type"].values())
+        assert {r["parity"] for r in st["recordings"]} == {0, 1}
+    other = prepare_lane_shards([small_highway], read_table, tmp_path, LaneWindowParams(min_future=25))[0]
+    assert other != d90  # min_future does change which samples are stored
+    assert _lazy(other, "test", UST_CONTEXT).__getitems__(np.arange(5)).fut_mask.all()
+    every = _lazy(d90, list(SPLITS), UST_CONTEXT)
+    assert len(every) == sum(m90["splits"][s]["samples"] for s in SPLITS)
+    assert every.meta["sample_id"].to_pylist()[:3] == [0, 1, 2]
+
+
+def test_prepare_error_leaves_nothing_behind(small_highway: Path, tmp_path: Path) -> None:
+    bad = tmp_path / "raw" / "i80-1600-1615.txt"
+    bad.parent.mkdir()
+    bad.write_text("1 2 3\n")
+    cache = tmp_path / "cache"
+    with pytest.raises(InputError) as err:
+        prepare_lane_shards([small_highway, bad], read_table, cache, UST_CONTEXT)
+    assert err.value.path == bad and err.value.line == 1
+    assert not cache.exists() or not any(cache.rglob("*"))
+
+
+def test_lazy_rotation_is_a_rigid_scene_rotation(small_highway: Path, tmp_path: Path) -> None:
+    directory, _, _ = prepare_lane_shards([small_highway], read_table, tmp_path, UST_CONTEXT)
+    plain = _lazy(directory, "val", UST_CONTEXT)
+    rot = _lazy(directory, "val", UST_CONTEXT, augment_rotation=True, seed=3)
+    idx = np.arange(0, len(plain), 5)
+    a, b = plain.__getitems__(idx), rot.__getitems__(idx)
+    assert not torch.allclose(a.points, b.points)
+    assert torch.allclose(a.points[:, [F_X, F_Y]].norm(dim=1), b.points[:, [F_X, F_Y]].norm(dim=1), atol=1e-4)
+    fa, fb = a.to_world(a.fut), b.to_world(b.fut)  # to_world undoes the rotation exactly
+    m = a.fut_mask
+    assert torch.allclose(fa[m], fb[m], atol=1e-4)

@@ -27,9 +27,11 @@ data rules; :mod:`ust_bench.data.windows_lane` cuts the samples. Every choice, a
 - **5 Hz streams.** History t-30..t and future t+2..t+50 use every 2nd frame, so all frames of one window share
   t's parity. Each file/split is emitted as two parity streams (even and odd frames) whose integer ``step`` is
   ``frame // 2``: the window of raw frame t is the window of step ``t // 2`` in the parity ``t % 2`` stream.
-- **Streaming.** A file is parsed in byte blocks (``block_bytes``) into compact columns (about 50 bytes per row),
-  one file at a time, and emitted in time chunks of ``chunk_frames`` anchor frames (plus the 30 frames before and
-  50 after that their windows need), so memory is bounded by one file's columns plus one chunk's samples.
+- **Streaming.** A file is parsed in byte blocks (``block_bytes``; Arrow's CSV reader after whitespace
+  normalisation, ``np.loadtxt`` as the fallback that finds bad lines) into compact columns (about 50 bytes per
+  row), one file at a time. It is emitted as one recording per split and parity (``chunk_frames=None``, what the
+  prepared form :mod:`ust_bench.data.lane_shards` stores), or in time chunks of ``chunk_frames`` anchor frames
+  (plus the 30 frames before and 50 after that their windows need) when samples are materialised.
 - **Bad input** raises :class:`~ust_bench.errors.InputError` naming the file, the 1-based line and the column:
   wrong column count, non-numeric or non-finite values, non-integral or out-of-range ids, lanes and classes,
   duplicate (vehicle, frame) rows, empty files, missing files or directories.

@@ -26,8 +26,9 @@ Speed: all targets of a batch are windowed at once. Rows are sorted once by a co
 Local_Y) (:func:`build_lane_index`); each target's 16 x 3 (step, lane) boxes are then two ``searchsorted`` calls
 each, and all points are one gather from a per-row feature table. No per-sample Python. Materialising every sample
 is bound by memory traffic, not by the search: a busy NGSIM-like file has ~110 context points per sample (UST), i.e.
-~3.5 KB of float32 points per raw row. For training, keep the recording and its index and cut each batch with
-``window_lane_recording(rec, rows=batch_rows, index=index)``, which gives the same samples (tested).
+~3.5 KB of float32 points per raw row. So training keeps the recording and its index and cuts each batch with
+``window_lane_recording(rec, rows=batch_rows, index=index)`` (:mod:`ust_bench.data.lane_shards`), which gives the
+same samples (tested).
 """
 
 from __future__ import annotations
