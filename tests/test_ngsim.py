@@ -204,7 +204,7 @@ def test_bad_input_errors(tmp_path: Path) -> None:
     _expect_error(case("empty.txt", ""), None, None, "empty file")
     _expect_error(case("blank.txt", "\n  \n\t\n"), None, None, "empty file")
     _expect_error(tmp_path / "missing.txt", None, None, "no such file")
-    with pytest.raises(InputError, match="no such file or directory"):
+    with pytest.raises(InputError, match="no such directory"):
         list(read_ngsim(tmp_path / "nodir"))
     (tmp_path / "emptydir").mkdir()
     with pytest.raises(InputError, match=r"no NGSIM trajectory files"):

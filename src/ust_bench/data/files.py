@@ -8,13 +8,14 @@ from typing import Any
 from ust_bench.errors import InputError
 
 
-def discover_files(raw: Any, pattern: str, what: str) -> list[Path]:
+def discover_files(raw: Any, pattern: str, what: str, *, recursive: bool = True) -> list[Path]:
     """The raw files named by ``raw``, sorted.
 
     Args:
-        raw: a directory (searched recursively for ``pattern``), a file, or a list/tuple of files.
+        raw: a directory (searched for ``pattern``), a file, or a list/tuple of files.
         pattern: glob of the raw files, e.g. ``"*.txt"``.
         what: how to name them in an error, e.g. ``"ApolloScape .txt"``.
+        recursive: search subdirectories too.
 
     Raises:
         InputError: a missing file or directory, or a directory without matching files.
@@ -30,7 +31,7 @@ def discover_files(raw: Any, pattern: str, what: str) -> list[Path]:
         return [raw]
     if not raw.is_dir():
         raise InputError(raw, None, None, "no such file" if raw.suffix else "no such directory")
-    files = sorted(p for p in raw.rglob(pattern) if p.is_file())
+    files = sorted(p for p in (raw.rglob(pattern) if recursive else raw.glob(pattern)) if p.is_file())
     if not files:
         raise InputError(raw, None, None, f"no {what} files ({pattern}) in this directory")
     return files

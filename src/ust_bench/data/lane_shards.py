@@ -37,7 +37,7 @@ from torch.utils.data import Dataset
 
 from ust_bench.data.batch import Batch
 from ust_bench.data.dataset import gather_batch
-from ust_bench.data.ngsim import FRAME_DT, FRAME_STRIDE, LaneRecording, NgsimTable, iter_recordings
+from ust_bench.data.ngsim import LaneRecording, NgsimTable, iter_recordings
 from ust_bench.data.schema import NUM_POINT_FIELDS, SCHEMA_VERSION
 from ust_bench.data.shards import (
     MANIFEST,
@@ -295,18 +295,15 @@ def read_lane_split(directory: Path, split: str) -> LaneSplit:
     recs = []
     for info in manifest["splits"][split]["recordings"]:
         a, b = info["rows"]
-        frame = col["frame"][a:b].astype(np.int64)
         recs.append(
-            LaneRecording(
+            LaneRecording.from_frames(
+                frame=col["frame"][a:b],
                 name=info["name"],
                 source=Path(info["source"]),
-                step=frame // FRAME_STRIDE,
-                t=frame * FRAME_DT,
                 track=col["track"][a:b].astype(np.int64),
                 raw_type=col["raw_type"][a:b],
                 x=col["x"][a:b],
                 y=col["y"][a:b],
-                frame=frame,
                 lane=col["lane"][a:b],
                 segment=col["segment"][a:b].astype(np.int64),
                 sample=np.zeros(b - a, dtype=bool),

@@ -52,6 +52,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.csv as pa_csv
 
+from ust_bench.data.files import discover_files
 from ust_bench.data.windows import Recording
 from ust_bench.errors import InputError
 
@@ -184,6 +185,12 @@ class LaneRecording(Recording):
     dataset_id: int
     parity: int
 
+    @classmethod
+    def from_frames(cls, *, frame: np.ndarray, **fields: object) -> LaneRecording:
+        """A recording whose ``step`` and ``t`` follow from the raw frames: ``frame // 2`` and ``frame * 0.1`` s."""
+        frame = np.asarray(frame, dtype=np.int64)
+        return cls(step=frame // FRAME_STRIDE, t=frame * FRAME_DT, frame=frame, **fields)
+
 
 def split_bounds(max_id: int) -> tuple[int, int]:
     """The largest train and val vehicle ids of a file, exactly as ``preprocess_data.m`` computes them.
@@ -225,20 +232,13 @@ def dataset_ids(paths: Sequence[Path]) -> dict[Path, int]:
 
 
 def list_files(raw: Path) -> list[Path]:
-    """The raw files of ``raw``: the file itself, or the ``*.txt`` files of a directory in sorted order.
+    """The raw files of ``raw``: the file itself, or the ``*.txt`` files of a directory, sorted. Subdirectories are
+    not searched: conv-social-pooling's ``raw/`` folder is flat, and other folders may hold unrelated text files.
 
     Raises:
         InputError: ``raw`` does not exist, or the directory holds no ``*.txt`` file.
     """
-    raw = Path(raw)
-    if not raw.exists():
-        raise InputError(raw, None, None, "no such file or directory")
-    if raw.is_file():
-        return [raw]
-    files = sorted(p for p in raw.glob("*.txt") if p.is_file())
-    if not files:
-        raise InputError(raw, None, None, "no NGSIM trajectory files (*.txt) in this directory")
-    return files
+    return discover_files(raw, "*.txt", "NGSIM trajectory", recursive=False)
 
 
 def _block_error(text: str, path: Path, first_line: int, cause: Exception) -> InputError:
@@ -523,19 +523,15 @@ def _recording(
     table: NgsimTable, rows: np.ndarray, sample: np.ndarray, split: str, parity: int, anchors: np.ndarray | None
 ) -> LaneRecording:
     """The rows ``rows`` of a table (one split and parity, sorted by segment and frame) as a recording."""
-    fr = table.frame[rows]
-    return LaneRecording(
+    return LaneRecording.from_frames(
+        frame=table.frame[rows],
         name=table.name,
         source=table.path,
-        step=fr // FRAME_STRIDE,
-        t=fr * FRAME_DT,
         track=table.vehicle[rows],
         raw_type=table.v_class[rows],
         x=table.x[rows],
         y=table.y[rows],
-        targets=None,
         anchors=anchors,
-        frame=fr,
         lane=table.lane[rows],
         segment=table.segment[rows],
         sample=sample,
