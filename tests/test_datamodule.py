@@ -15,7 +15,7 @@ import torch
 from conftest import write_scene
 from ust_bench.data.batch import Batch
 from ust_bench.data.datamodule import DATAMODULES, ApolloScapeDataModule
-from ust_bench.data.dataset import ContiguousShardSampler, PointSetDataset
+from ust_bench.data.dataset import ContiguousShardSampler, EpochSampler, PointSetDataset, rotation_angles
 from ust_bench.data.schema import F_HAS_VEL, F_IS_TARGET, F_T, F_TYPE, F_VX, F_VY, F_X, F_Y, NUM_POINT_FIELDS
 from ust_bench.data.shards import MANIFEST, SplitArrays, read_split
 from ust_bench.data.spec import APOLLOSCAPE
@@ -87,6 +87,27 @@ def test_getitem_is_a_batch_of_one(split: SplitArrays) -> None:
     one = PointSetDataset(split)[3]
     np.testing.assert_array_equal(one.points.numpy(), reference(split, 3)["points"])
     assert one.batch_size == 1 and set(one.point_sample.tolist()) == {0}
+
+
+def test_rotation_angles_are_a_function_of_seed_epoch_and_sample(split: SplitArrays) -> None:
+    """Angles do not depend on batch composition or on how many batches came before (what makes resume exact)."""
+    ids = np.arange(20_000)
+    a = rotation_angles(0, 3, ids)
+    assert a.min() >= -np.pi and a.max() < np.pi
+    hist, _ = np.histogram(a, bins=8, range=(-np.pi, np.pi))
+    assert hist.min() > 0.9 * len(ids) / 8  # uniform
+    np.testing.assert_array_equal(rotation_angles(0, 3, ids[::-7]), a[::-7])  # any subset, any order
+    assert not np.allclose(rotation_angles(0, 4, ids), a) and not np.allclose(rotation_angles(1, 3, ids), a)
+    ds = PointSetDataset(split, augment_rotation=True, seed=1)
+    sampler = EpochSampler(ds, num_replicas=1, rank=0, shuffle=True, seed=1)
+    sampler.set_epoch(2)
+    assert ds.epoch == 2
+    idx = [5, 1, 9]
+    first = ds.__getitems__(idx)
+    ds.__getitems__([0, 2, 3])  # another batch in between changes nothing
+    torch.testing.assert_close(ds.__getitems__(idx).heading, first.heading, rtol=0, atol=0)
+    sampler.set_epoch(3)
+    assert not torch.allclose(ds.__getitems__(idx).heading, first.heading)
 
 
 def test_rotation_augmentation_preserves_geometry_and_to_world(split: SplitArrays) -> None:

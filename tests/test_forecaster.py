@@ -318,18 +318,23 @@ def test_checkpoints_hold_best_and_last_and_resume_continues(raw_root: Path, cac
     )
 
 
-def test_resumed_run_equals_an_uninterrupted_one(raw_root: Path, cache_root: Path, tmp_path: Path) -> None:
-    """Interrupt after epoch 1 and resume to 2: the same weights as two epochs straight (no augmentation).
+@pytest.mark.parametrize("case", ["plain", "rotation", "variety", "dropout"])
+def test_resumed_run_equals_an_uninterrupted_one(raw_root: Path, cache_root: Path, tmp_path: Path, case: str) -> None:
+    """Interrupt after epoch 1 and resume to 2: the same weights as two epochs straight.
 
     Fails while the single-process training loader shuffles with ``DataLoader(shuffle=True)``, whose order comes
     from the global torch RNG (not checkpointed); a ``DistributedSampler(seed=...)`` kept at world size 1 is
-    re-seeded by Lightning's ``set_epoch`` and gives the same order after a resume.
+    re-seeded by Lightning's ``set_epoch`` and gives the same order after a resume. ``rotation`` fails while the
+    angles come from a generator's state (restarted on resume); ``variety`` (training noise) and ``dropout`` fail
+    while the global RNGs they draw from are not checkpointed, or are restored after the training iterator drew.
     """
+    noisy = case == "rotation"
+    model_kw = SMALL | {"variety": {"decoder": "variety"}, "dropout": {"context_dropout": 0.2}}.get(case, {})
 
     def run(run_dir: Path, epochs: int, resume: bool = False) -> runner.TrainResult:
-        dm = make_dm("apolloscape", raw_root, cache_root, batch_size=64, seed=0)
+        dm = make_dm("apolloscape", raw_root, cache_root, batch_size=64, seed=0, augment_rotation=noisy)
         return runner.train(
-            dm, run_dir, epochs=epochs, seed=0, resume=resume, progress=False, limit_train_batches=2, model_kw=SMALL
+            dm, run_dir, epochs=epochs, seed=0, resume=resume, progress=False, limit_train_batches=2, model_kw=model_kw
         )
 
     straight = state_dict(run(tmp_path / "straight", 2).last)

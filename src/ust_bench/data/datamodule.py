@@ -16,11 +16,11 @@ from typing import Any, ClassVar
 import lightning as L
 import numpy as np
 import pyarrow as pa
-from torch.utils.data import DataLoader, Dataset, DistributedSampler
+from torch.utils.data import DataLoader, Dataset
 
 from ust_bench import paths
 from ust_bench.data import apolloscape
-from ust_bench.data.dataset import ContiguousShardSampler, PointSetDataset, identity_collate
+from ust_bench.data.dataset import ContiguousShardSampler, EpochSampler, PointSetDataset, identity_collate
 from ust_bench.data.shards import MANIFEST, SplitArrays, cache_dir, cache_key, prepare, read_split
 from ust_bench.data.spec import APOLLOSCAPE, ARGOVERSE1, ARGOVERSE2, NGSIM, DatasetSpec
 from ust_bench.data.windows import Recording, WindowParams
@@ -201,7 +201,7 @@ class PointSetDataModule(L.LightningDataModule):
         ds = self.dataset(split)
         world, rank = self._world()
         if shuffle:  # seeded and epoch-indexed (Lightning calls set_epoch), so a resumed run sees the same order
-            sampler = DistributedSampler(ds, num_replicas=world, rank=rank, shuffle=True, seed=self.seed)
+            sampler = EpochSampler(ds, num_replicas=world, rank=rank, shuffle=True, seed=self.seed)
         else:
             sampler = ContiguousShardSampler(len(ds), world, rank) if world > 1 else None
         return DataLoader(

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import torch
-from torch.utils.data import Dataset, Sampler
+from torch.utils.data import Dataset, DistributedSampler, Sampler
 
 from ust_bench.data.batch import Batch
 from ust_bench.data.schema import F_VX, F_VY, F_X, F_Y
@@ -25,20 +25,73 @@ def identity_collate(batch: Batch) -> Batch:
     return batch
 
 
-class PointSetDataset(Dataset):
+_MASK64 = (1 << 64) - 1
+
+
+def _splitmix64(x: np.ndarray) -> np.ndarray:
+    """SplitMix64's finaliser on uint64 arrays: a fast, well-mixed integer hash (wrapping arithmetic)."""
+    with np.errstate(over="ignore"):
+        x = x + np.uint64(0x9E3779B97F4A7C15)
+        x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return x ^ (x >> np.uint64(31))
+
+
+def rotation_angles(seed: int, epoch: int, sample_id: np.ndarray) -> np.ndarray:
+    """The augmentation angle of each sample in an epoch, uniform in [-pi, pi).
+
+    A hash of (seed, epoch, sample id), not a generator's state: the angle does not depend on batch composition,
+    worker count or rank, and a resumed run draws exactly the angles of an uninterrupted one.
+
+    Args:
+        seed: the run's seed.
+        epoch: the training epoch (set by :class:`EpochSampler`).
+        sample_id: [B] sample ids.
+
+    Returns:
+        [B] float64 angles (rad).
+    """
+    key = _splitmix64(np.array([(seed & _MASK64) ^ ((epoch & 0xFFFFFFFF) << 32)], dtype=np.uint64))  # [1]
+    h = _splitmix64(np.asarray(sample_id, dtype=np.int64).astype(np.uint64) ^ key)  # [B]
+    return (h >> np.uint64(11)).astype(np.float64) * (2.0 * math.pi / float(1 << 53)) - math.pi
+
+
+class Augmented:
+    """What both datasets share for training augmentation: the switch, the seed and the current epoch."""
+
+    augment_rotation: bool
+    seed: int
+    epoch: int = 0
+
+    def angles(self, sample_id: np.ndarray) -> np.ndarray | None:
+        """[B] rotation angles of the current epoch, or None without augmentation."""
+        return rotation_angles(self.seed, self.epoch, sample_id) if self.augment_rotation else None
+
+
+class EpochSampler(DistributedSampler):
+    """The training sampler: torch's seeded, epoch-indexed ``DistributedSampler`` that also tells its dataset the
+    epoch (Lightning calls ``set_epoch`` before every epoch, after a resume too), for :func:`rotation_angles`."""
+
+    def set_epoch(self, epoch: int) -> None:
+        super().set_epoch(epoch)
+        if isinstance(self.dataset, Augmented):
+            self.dataset.epoch = epoch
+
+
+class PointSetDataset(Augmented, Dataset):
     """Samples of one split.
 
     Args:
         source: a split directory of part files, or already decoded arrays.
-        augment_rotation: rotate each sample by a uniform random angle about its origin (training only; see
-            :func:`gather_batch`).
-        seed: seed of the augmentation generator.
+        augment_rotation: rotate each sample by a random angle about its origin (training only; see
+            :func:`gather_batch` and :func:`rotation_angles`).
+        seed: seed of the augmentation.
     """
 
     def __init__(self, source: Path | SplitArrays, *, augment_rotation: bool = False, seed: int = 0) -> None:
         self.data = source if isinstance(source, SplitArrays) else read_split(Path(source))
         self.augment_rotation = augment_rotation
-        self.rng = np.random.default_rng(seed)
+        self.seed = seed
 
     def __len__(self) -> int:
         return len(self.data)
@@ -48,7 +101,7 @@ class PointSetDataset(Dataset):
 
     def __getitems__(self, indices: Sequence[int]) -> Batch:
         idx = np.asarray(indices, dtype=np.int64)  # [B]
-        return gather_batch(self.data, idx, idx, self.rng if self.augment_rotation else None)
+        return gather_batch(self.data, idx, idx, self.angles(idx))
 
     @property
     def meta(self) -> pa.Table:
@@ -60,14 +113,14 @@ class PointSetDataset(Dataset):
         return int(self.data.fut.shape[1])
 
 
-def gather_batch(d: SplitArrays, idx: np.ndarray, sample_id: np.ndarray, rng: np.random.Generator | None) -> Batch:
+def gather_batch(d: SplitArrays, idx: np.ndarray, sample_id: np.ndarray, theta: np.ndarray | None) -> Batch:
     """Gather samples ``idx`` of decoded arrays into one packed batch.
 
     Args:
         d: decoded samples (a split, or one batch's freshly windowed samples).
         idx: [B] rows of ``d``, in batch order.
         sample_id: [B] ids the batch reports (``Batch.sample_id``).
-        rng: when given, rotate each sample by a uniform random angle about its origin (training augmentation).
+        theta: when given, [B] angles (rad) to rotate each sample by about its origin (training augmentation).
             The scene is rotated as a whole (points, velocities, history, future, lanes), so it is a symmetry of
             the task whenever the target frame is not heading-aligned.
     """
@@ -89,8 +142,7 @@ def gather_batch(d: SplitArrays, idx: np.ndarray, sample_id: np.ndarray, rng: np
         n_lanes = d.lanes.num_lanes[idx]  # [B]
         lane_kw["lane_mask"] = torch.from_numpy(np.arange(lanes.shape[1])[None, :] < n_lanes[:, None])
         lane_kw["has_oracle"] = torch.from_numpy(d.lanes.has_oracle[idx])
-    if rng is not None:
-        theta = rng.uniform(-math.pi, math.pi, size=b)  # [B]
+    if theta is not None:
         c, s = np.cos(theta).astype(np.float32), np.sin(theta).astype(np.float32)
         pc, ps = c[point_sample], s[point_sample]  # [P]
         for fx, fy in ((F_X, F_Y), (F_VX, F_VY)):  # points is a fresh copy (fancy indexing)

@@ -36,7 +36,7 @@ import pyarrow.parquet as pq
 from torch.utils.data import Dataset
 
 from ust_bench.data.batch import Batch
-from ust_bench.data.dataset import gather_batch
+from ust_bench.data.dataset import Augmented, gather_batch
 from ust_bench.data.ngsim import LaneRecording, NgsimTable, iter_recordings
 from ust_bench.data.schema import NUM_POINT_FIELDS, SCHEMA_VERSION
 from ust_bench.data.shards import (
@@ -341,15 +341,15 @@ def samples_to_arrays(arrays: SampleArrays) -> SplitArrays:
     )
 
 
-class LaneSampleDataset(Dataset):
+class LaneSampleDataset(Augmented, Dataset):
     """NGSIM samples of one or more prepared splits, windowed per batch with a given context box.
 
     Args:
         splits: loaded splits (several for ``--split all``; their samples are numbered one after another).
         params: the context box (UST: 90 ft, UST-180: 180 ft) and windowing batch size.
         spec: dataset facts.
-        augment_rotation: random rotation of each sample (see :func:`~ust_bench.data.dataset.gather_batch`).
-        seed: seed of the augmentation generator.
+        augment_rotation: random rotation of each sample (see :func:`~ust_bench.data.dataset.rotation_angles`).
+        seed: seed of the augmentation.
     """
 
     def __init__(
@@ -371,7 +371,7 @@ class LaneSampleDataset(Dataset):
         self.agent_type = np.concatenate([s.agent_type for s in splits])
         self._index: dict[int, LaneIndex] = {}
         self.augment_rotation = augment_rotation
-        self.rng = np.random.default_rng(seed)
+        self.seed = seed
 
     def __len__(self) -> int:
         return len(self.sample_rec)
@@ -416,4 +416,4 @@ class LaneSampleDataset(Dataset):
     def __getitems__(self, indices: Sequence[int]) -> Batch:
         idx = np.asarray(indices, dtype=np.int64)  # [B]
         arrays, back = self.window(idx)
-        return gather_batch(arrays, back, idx, self.rng if self.augment_rotation else None)
+        return gather_batch(arrays, back, idx, self.angles(idx))

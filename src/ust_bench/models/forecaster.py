@@ -11,9 +11,11 @@ This is the only module of ``models/`` that imports Lightning; it imports no dat
 from __future__ import annotations
 
 import math
+import random
 from typing import Any
 
 import lightning as L
+import numpy as np
 import torch
 
 from ust_bench.data.batch import Batch
@@ -172,6 +174,31 @@ class Forecaster(L.LightningModule):
 
     def on_train_epoch_end(self) -> None:
         self._log_metrics("train")
+
+    # --- resumable randomness: the variety decoder's noise and dropout draw from the global RNGs, which
+    # Lightning's checkpoints do not hold; a resumed run restores them so that it equals an uninterrupted one.
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        _, key, pos, has_gauss, gauss = np.random.get_state()  # as tensors and numbers: torch.load(weights_only)
+        checkpoint["rng_states"] = {
+            "torch": torch.get_rng_state(),
+            "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
+            "numpy": (torch.from_numpy(key.astype(np.int64)), int(pos), int(has_gauss), float(gauss)),
+            "python": random.getstate(),
+        }
+
+    def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        # Only when a Trainer resumes (``fit(ckpt_path=...)``; a plain ``load_from_checkpoint`` has none): it
+        # restores before it creates the training iterator, which draws from the torch RNG, exactly as the
+        # uninterrupted run drew after saving.
+        states = checkpoint.get("rng_states")
+        if states is None or getattr(self, "_trainer", None) is None:
+            return
+        torch.set_rng_state(states["torch"])
+        if states["cuda"] and torch.cuda.is_available():
+            torch.cuda.set_rng_state_all(states["cuda"])
+        key, pos, has_gauss, gauss = states["numpy"]
+        np.random.set_state(("MT19937", key.numpy().astype(np.uint32), pos, has_gauss, gauss))
+        random.setstate(states["python"])
 
     def on_validation_epoch_end(self) -> None:
         self._log_metrics("val")
