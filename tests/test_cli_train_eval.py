@@ -448,3 +448,26 @@ def test_argoverse_centerline_train_predict_score_and_plot(tmp_path: Path) -> No
     ok(invoke("plot", "argoverse", "--checkpoint", ckpt, "--raw", csv_dir, "--map-dir", map_dir, "--sequence", "2",
               "--out", png))  # fmt: skip
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+
+
+def test_ngsim_predict_refused_and_plot_picks_a_vehicle(data: dict[str, Path], tmp_path: Path) -> None:
+    """NGSIM has no submission format (clear error, nothing written); ``plot`` draws a chosen test vehicle."""
+    out = tmp_path / "sub"
+    refused = invoke("predict", "ngsim", "--baseline", "cv", "--raw", data["ngsim"], "--out", out)
+    assert refused.exit_code == 2 and "no submission format for 'ngsim'" in refused.output and not out.exists()
+    result = ok(
+        invoke(
+            "train", "ngsim", "--raw", data["ngsim"], "--epochs", "1", "--limit-train-batches", "2",
+            "--out", tmp_path / "run", "--no-progress",
+        )
+    )  # fmt: skip
+    ckpt = Path(result.stdout.strip().splitlines()[-1])
+    dm = DATAMODULES["ngsim"](raw=data["ngsim"])
+    meta = runner.prediction_dataset(dm, data["ngsim"]).meta
+    track, frame = meta["track_id"][7].as_py(), meta["frame"][7].as_py()
+    png = tmp_path / "fig.png"
+    args = ["plot", "ngsim", "--checkpoint", ckpt, "--raw", data["ngsim"], "--sequence", "us101-0750-0805"]
+    ok(invoke(*args, "--track", track, "--frame", frame, "--out", png))
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    missing = invoke(*args, "--track", track, "--frame", -1, "--out", tmp_path / "no.png")
+    assert missing.exit_code == 2 and "no sample of 'us101-0750-0805'" in missing.output

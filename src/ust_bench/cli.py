@@ -514,6 +514,8 @@ def plot_cmd(
     checkpoint: Annotated[Path, typer.Option(help="a trained checkpoint")],
     raw: RawOpt = None,
     sequence: Annotated[str, typer.Option(help="sequence id (CSV stem / recording name)")] = "",
+    track: Annotated[int | None, typer.Option(help="target track id (default: the sequence's first sample)")] = None,
+    frame: Annotated[int | None, typer.Option(help="last observed frame of the target (default: the first)")] = None,
     out_file: Annotated[Path, typer.Option("--out", help="PNG to write")] = Path("fig.png"),
     map_dir: MapOpt = None,
 ) -> None:
@@ -529,11 +531,20 @@ def plot_cmd(
     try:
         model, name, _, dm = _predictor_with_data(dataset.value, checkpoint, None, raw, None, map_dir)
         ds = prediction_dataset(dm, _raw_arg(raw))
-        names = ds.meta.column("recording").to_pylist()
+        meta = ds.meta
+        names = meta.column("recording").to_pylist()
         if sequence not in names:
-            shown = ", ".join(names[:10]) + (" ..." if len(names) > 10 else "")
+            unique = list(dict.fromkeys(names))
+            shown = ", ".join(unique[:10]) + (" ..." if len(unique) > 10 else "")
             fail(f"sequence {sequence!r} not in the input; have: {shown}")
-        batch = ds.__getitems__([names.index(sequence)])
+        ok = np.array(names) == sequence
+        if track is not None:
+            ok &= meta.column("track_id").to_numpy() == track
+        if frame is not None:
+            ok &= meta.column("frame").to_numpy() == frame
+        if not ok.any():
+            fail(f"no sample of {sequence!r} with track {track} and frame {frame}")
+        batch = ds.__getitems__([int(np.flatnonzero(ok)[0])])
         with torch.no_grad():
             pred = model(batch)
         world = batch.to_world

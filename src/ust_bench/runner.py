@@ -229,18 +229,9 @@ def evaluate(
     return values, count
 
 
-def prediction_dataset(dm: PointSetDataModule, raw: Path | list[Path]):
-    """Window raw input files (no future needed) into a cached ``test`` split; returns the PointSetDataset."""
-    from dataclasses import replace
-
-    from ust_bench.data.dataset import PointSetDataset
-
-    files = dm.reader.discover(raw)
-    params = replace(dm.params, min_future=0, full_history_span=False)
-    directory, manifest, _ = dm.run_prepare({"test": files}, params)
-    if manifest["splits"]["test"]["samples"] == 0:
-        raise ValueError(f"{raw}: no prediction target in the input")
-    return PointSetDataset(directory / "test")
+def prediction_dataset(dm: PointSetDataModule, raw: Path | list[Path]) -> Any:
+    """The samples to predict for raw input files (no future needed); see ``PointSetDataModule.prediction_dataset``."""
+    return dm.prediction_dataset(raw)
 
 
 def predict_submission(
@@ -251,10 +242,10 @@ def predict_submission(
 
     from ust_bench.data.dataset import identity_collate
 
-    ds = prediction_dataset(dm, raw)
-    loader = torch.utils.data.DataLoader(ds, batch_size=256, collate_fn=identity_collate)
     if dataset not in SUBMISSION_WRITERS:
         raise ValueError(f"no submission format for {dataset!r}; have: {sorted(SUBMISSION_WRITERS)}")
+    ds = prediction_dataset(dm, raw)
+    loader = torch.utils.data.DataLoader(ds, batch_size=256, collate_fn=identity_collate)
     worlds, probs = [], []
     with torch.no_grad():
         model.eval()

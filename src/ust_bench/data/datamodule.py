@@ -191,6 +191,21 @@ class PointSetDataModule(L.LightningDataModule):
             return PointSetDataset(self._dir / names[0], augment_rotation=augment, seed=self.seed)
         return PointSetDataset(concat_splits([read_split(self._dir / s) for s in names]))
 
+    def prediction_dataset(self, raw: Path | list[Path]) -> Dataset:
+        """Window raw input files into a cached ``test`` split, keeping targets without a future (test input).
+
+        Raises:
+            ValueError: the input holds no prediction target.
+        """
+        from dataclasses import replace
+
+        files = self.reader.discover(raw)
+        params = replace(self.params, min_future=0, full_history_span=False)
+        directory, manifest, _ = self.run_prepare({"test": files}, params)
+        if manifest["splits"]["test"]["samples"] == 0:
+            raise ValueError(f"{raw}: no prediction target in the input")
+        return PointSetDataset(directory / "test")
+
     def _world(self) -> tuple[int, int]:
         trainer = getattr(self, "trainer", None)
         if trainer is None:
@@ -431,6 +446,16 @@ class NgsimDataModule(PointSetDataModule):
             spec=self.spec,
             progress=progress,
         )
+
+    def prediction_dataset(self, raw: Path | list[Path]) -> Dataset:
+        """The protocol's test-split samples of raw files (NGSIM has no separate test input: the split is by
+        vehicle id within each file), windowed with this module's box."""
+        from ust_bench.data.lane_shards import LaneSampleDataset, read_lane_split
+
+        directory, manifest, _ = self.run_prepare({"test": self.reader.discover(raw)})
+        if manifest["splits"]["test"]["samples"] == 0:
+            raise ValueError(f"{raw}: no test-split sample in the input")
+        return LaneSampleDataset([read_lane_split(directory, "test")], self.params, spec=self.spec)
 
     def open_splits(self, names: list[str], augment: bool) -> Dataset:
         from ust_bench.data.lane_shards import LaneSampleDataset, read_lane_split
