@@ -187,6 +187,8 @@ def load_predictor(
         name = display_name(hp["network"])
         if hp["network"] == "ust" and hp["decoder"] != "lstm":
             name += f"-{hp['decoder']}"
+        if hp.get("dec_output", "residual") != "residual":
+            name += f"-{hp['dec_output']}"  # e.g. UST-displacement: a variant gets its own table row
         dataset, context = hp.get("dataset"), hp.get("context_range")
         if dataset in DATAMODULES and context and context != DATAMODULES[dataset].default_context():
             name += f"-{context:g}"  # e.g. the paper's UST-180 on NGSIM

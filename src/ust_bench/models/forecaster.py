@@ -56,8 +56,9 @@ class Forecaster(L.LightningModule):
         id_weight: scale of the is_target feature.
         hidden: decoder LSTM hidden size (paper: 128).
         dec_dropout: dropout on the decoder input.
-        dec_output: decoder output parameterisation: ``"displacement"`` (per-step displacements), ``"residual"``
-            (corrections to constant velocity) or ``"position"``; see ``models/decoders/lstm.py``.
+        dec_output: decoder output parameterisation: ``"residual"`` (corrections to constant velocity; the CLI's
+            default and the reported recipe), ``"displacement"`` (per-step displacements, the decoder's own
+            default) or ``"position"``; see ``models/decoders/lstm.py``.
         num_modes: K of the stochastic decoders.
         noise_dim: noise width of the variety decoder.
         noise_scale: std of the injected noise.
@@ -89,7 +90,7 @@ class Forecaster(L.LightningModule):
         id_weight: float = 1.0,
         hidden: int = 128,
         dec_dropout: float = 0.0,
-        dec_output: str = "displacement",
+        dec_output: str = "residual",
         num_modes: int = 6,
         noise_dim: int = 16,
         noise_scale: float = 1.0,
