@@ -103,12 +103,21 @@ def _key_params(params: LaneWindowParams) -> LaneCacheParams:
     return LaneCacheParams(min_future=params.min_future)
 
 
+def _cache_key(files: Sequence[Path], params: LaneWindowParams, spec: DatasetSpec) -> str:
+    return cache_key(spec, _key_params(params), {READER_SPLITS: list(files)}, {"layout": LAYOUT})
+
+
 def lane_cache_dir(
     cache_root: Path, files: Sequence[Path], params: LaneWindowParams, spec: DatasetSpec = NGSIM
 ) -> Path:
     """The deterministic prepared directory of ``files`` (independent of the context range)."""
-    key = cache_key(spec, _key_params(params), {READER_SPLITS: list(files)}, {"layout": LAYOUT})
-    return cache_dir(cache_root, spec, key)
+    return cache_dir(cache_root, spec, _cache_key(files, params, spec))
+
+
+def _split_stats() -> dict[str, Any]:
+    """A split's manifest entry before any file ("points" is None: point sets are cut per batch)."""
+    per_type = {t.name.lower(): 0 for t in AgentType}
+    return {"files": 0, "samples": 0, "rows": 0, "points": None, "per_type": per_type, "recordings": []}
 
 
 def prepare_lane_shards(
@@ -118,7 +127,6 @@ def prepare_lane_shards(
     params: LaneWindowParams,
     *,
     spec: DatasetSpec = NGSIM,
-    splits: Sequence[str] | None = None,
     progress: Callable[[Path], None] | None = None,
     force: bool = False,
 ) -> tuple[Path, dict[str, Any], bool]:
@@ -129,25 +137,24 @@ def prepare_lane_shards(
         read_table: one file -> its parsed table (the reader).
         cache_root: where prepared datasets live.
         params: only ``min_future`` matters here; the rest is used per batch.
-        spec: dataset facts.
-        splits: which splits to write (default: the spec's).
+        spec: dataset facts (every split of ``spec.splits`` is written, possibly empty).
         progress: called after each file.
         force: rebuild even if a complete directory exists.
 
     Returns:
         (directory, manifest, reused).
     """
-    final = lane_cache_dir(cache_root, files, params, spec)
+    key = _cache_key(files, params, spec)
+    final = cache_dir(cache_root, spec, key)
     if (final / MANIFEST).is_file() and not force:
         return final, json.loads((final / MANIFEST).read_text()), True
     t_start = time.perf_counter()
-    splits = tuple(spec.splits if splits is None else splits)
+    splits = tuple(spec.splits)
     lut = _type_code_lut(spec)
     sources: list[dict[str, Any]] = []
     with staged_dir(final) as tmp:
         writers: dict[str, tuple[pq.ParquetWriter, pq.ParquetWriter]] = {}
-        stats = {s: {"files": 0, "samples": 0, "rows": 0, "points": None, "per_type": dict.fromkeys(
-            (t.name.lower() for t in AgentType), 0), "recordings": []} for s in splits}  # fmt: skip
+        stats = {s: _split_stats() for s in splits}
         try:
             for s in splits:
                 (tmp / s).mkdir()
@@ -157,7 +164,7 @@ def prepare_lane_shards(
                 )
             for path in files:
                 table = read_table(path)
-                per_file = {"samples": 0}
+                file_samples = 0
                 file_splits: set[str] = set()
                 for rec in iter_recordings(table, splits=splits, chunk_frames=None):
                     file_splits.add(rec.split)
@@ -175,7 +182,7 @@ def prepare_lane_shards(
                         st["per_type"][t.name.lower()] += int(types[int(t)])
                     st["rows"] += len(rec)
                     st["samples"] += len(tgt)
-                    per_file["samples"] += len(tgt)
+                    file_samples += len(tgt)
                 for s in file_splits:
                     stats[s]["files"] += 1
                 sources.append(
@@ -185,7 +192,7 @@ def prepare_lane_shards(
                         "rows": len(table),
                         "frames": int(len(np.unique(table.frame))),
                         "agents": int(len(np.unique(table.vehicle))),
-                        "samples": per_file["samples"],
+                        "samples": file_samples,
                     }
                 )
                 del table
@@ -199,7 +206,7 @@ def prepare_lane_shards(
             "dataset": spec.name,
             "layout": LAYOUT,
             "schema_version": SCHEMA_VERSION,
-            "key": final.name,
+            "key": key,
             "params": asdict(_key_params(params)),
             "extra": {"layout": LAYOUT},
             "hist_steps": spec.hist_steps,
