@@ -27,6 +27,8 @@ demo: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/prepare_apolloscape.py
+	$(BIN)/python benchmarks/prepare_argoverse.py
+	$(BIN)/python benchmarks/prepare_ngsim.py
 	$(BIN)/python benchmarks/train_throughput.py
 
 clean:
