@@ -7,7 +7,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
+from ust_bench.data.batch import Batch
+from ust_bench.data.schema import F_HAS_VEL, F_IS_TARGET, F_T, F_TYPE, F_VX, F_VY, NUM_POINT_FIELDS
+from ust_bench.data.spec import NUM_AGENT_TYPES
 from ust_bench.paths import real_data_root
 
 IN_CI = os.environ.get("CI", "").lower() == "true"
@@ -78,3 +82,45 @@ def write_scene(path: Path, *, n_agents: int = 8, n_frames: int = 30, seed: int 
             lines.append(f"{100 + f} {a + 1} {a % 5 + 1} {x:.3f} {y:.3f} 0.0 1.0 1.0 1.0 0.0")
     path.write_text("\n".join(lines) + "\n")
     return path
+
+
+def random_batch(counts: list[int], seed: int = 0, *, th: int = 6, tf: int = 6, has_vel: float = 1.0) -> Batch:
+    """A random but well-formed packed batch for model tests.
+
+    Sample i has ``counts[i]`` points, and its first min(3, n) are the target's. Targets move at constant
+    velocity: history and future lie on one line through the origin.
+
+    Args:
+        counts: points per sample.
+        seed: generator seed.
+        th: history steps.
+        tf: future steps.
+        has_vel: fraction of points with a velocity. Below 1, the others get ``has_vel = 0`` and zero velocity.
+    """
+    g = torch.Generator().manual_seed(seed)
+    b, p = len(counts), sum(counts)
+    pts = torch.zeros(p, NUM_POINT_FIELDS)  # [P, F]
+    pts[:, :4] = torch.randn(p, 4, generator=g) * torch.tensor([20.0, 20.0, 3.0, 3.0])
+    pts[:, F_T] = -0.5 * torch.randint(0, th, (p,), generator=g)
+    pts[:, F_TYPE] = torch.randint(0, NUM_AGENT_TYPES, (p,), generator=g).float()
+    if has_vel < 1.0:
+        pts[:, F_HAS_VEL] = (torch.rand(p, generator=g) < has_vel).float()
+        pts[:, [F_VX, F_VY]] *= pts[:, [F_HAS_VEL]]
+    else:
+        pts[:, F_HAS_VEL] = 1.0
+    sample = torch.repeat_interleave(torch.arange(b), torch.tensor(counts, dtype=torch.long))  # [P]
+    first = torch.cumsum(torch.tensor([0] + counts[:-1]), 0)  # [B]
+    pts[:, F_IS_TARGET] = ((torch.arange(p) - first[sample]) < 3).float()
+    vel = torch.randn(b, 1, 2, generator=g)  # [B, 1, 2] m/step
+    return Batch(
+        points=pts,
+        point_sample=sample,
+        hist=vel * (torch.arange(th) - (th - 1)).view(1, th, 1).float(),  # [B, Th, 2]
+        hist_mask=torch.ones(b, th, dtype=torch.bool),
+        fut=vel * torch.arange(1, tf + 1).view(1, tf, 1).float(),  # [B, Tf, 2]
+        fut_mask=torch.ones(b, tf, dtype=torch.bool),
+        agent_type=torch.ones(b, dtype=torch.long),
+        sample_id=torch.arange(b),
+        origin=torch.zeros(b, 2, dtype=torch.float64),
+        heading=torch.zeros(b),
+    )

@@ -5,9 +5,8 @@ from __future__ import annotations
 import pytest
 import torch
 
+from conftest import random_batch
 from ust_bench.data.batch import Batch
-from ust_bench.data.schema import F_HAS_VEL, F_IS_TARGET, F_T, F_TYPE, NUM_POINT_FIELDS
-from ust_bench.data.spec import NUM_AGENT_TYPES
 from ust_bench.losses import masked_l2
 from ust_bench.models import UST
 from ust_bench.models.decoders import DECODERS, Prediction, build_decoder
@@ -20,30 +19,7 @@ NAMES = sorted(DECODERS)
 
 
 def make_batch(counts: list[int], seed: int = 0) -> Batch:
-    """Random well-formed batch; targets move at constant velocity, the first min(3, n) points are theirs."""
-    g = torch.Generator().manual_seed(seed)
-    b, p = len(counts), sum(counts)
-    pts = torch.zeros(p, NUM_POINT_FIELDS)  # [P, F]
-    pts[:, :4] = torch.randn(p, 4, generator=g) * torch.tensor([20.0, 20.0, 3.0, 3.0])
-    pts[:, F_T] = -0.5 * torch.randint(0, TH, (p,), generator=g)
-    pts[:, F_TYPE] = torch.randint(0, NUM_AGENT_TYPES, (p,), generator=g).float()
-    pts[:, F_HAS_VEL] = 1.0
-    sample = torch.repeat_interleave(torch.arange(b), torch.tensor(counts, dtype=torch.long))  # [P]
-    first = torch.cumsum(torch.tensor([0] + counts[:-1]), 0)  # [B]
-    pts[:, F_IS_TARGET] = ((torch.arange(p) - first[sample]) < 3).float()
-    vel = torch.randn(b, 1, 2, generator=g)  # [B, 1, 2] m/step
-    return Batch(
-        points=pts,
-        point_sample=sample,
-        hist=vel * (torch.arange(TH) - (TH - 1)).view(1, TH, 1).float(),
-        hist_mask=torch.ones(b, TH, dtype=torch.bool),
-        fut=vel * torch.arange(1, TF + 1).view(1, TF, 1).float(),
-        fut_mask=torch.ones(b, TF, dtype=torch.bool),
-        agent_type=torch.ones(b, dtype=torch.long),
-        sample_id=torch.arange(b),
-        origin=torch.zeros(b, 2, dtype=torch.float64),
-        heading=torch.zeros(b),
-    )
+    return random_batch(counts, seed, th=TH, tf=TF)
 
 
 def make_model(name: str, **enc_kw: object) -> UST:

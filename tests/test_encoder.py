@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 import torch
 
+from conftest import random_batch
 from ust_bench.data.apolloscape import read_train_file
 from ust_bench.data.batch import Batch
-from ust_bench.data.schema import F_HAS_VEL, F_IS_TARGET, F_T, F_TYPE, F_VX, F_VY, NUM_POINT_FIELDS
-from ust_bench.data.spec import APOLLOSCAPE, NUM_AGENT_TYPES
+from ust_bench.data.schema import F_HAS_VEL, F_IS_TARGET, F_TYPE, F_VX, F_VY
+from ust_bench.data.spec import APOLLOSCAPE
 from ust_bench.data.windows import WindowParams, window_recording
 from ust_bench.models.encoder import FEATURE_GROUPS, USTEncoder, parse_features
 from ust_bench.models.layers import masked_batch_norm, masked_max, pad_points, segment_lengths, segment_max
@@ -21,34 +22,7 @@ TH, TF = 6, 6
 
 
 def make_batch(counts: list[int], seed: int = 0) -> Batch:
-    """Random but well-formed packed batch: sample i has counts[i] points, its first min(3, n) are the target's."""
-    g = torch.Generator().manual_seed(seed)
-    b, p = len(counts), sum(counts)
-    pts = torch.zeros(p, NUM_POINT_FIELDS)  # [P, F]
-    pts[:, :4] = torch.randn(p, 4, generator=g) * torch.tensor([20.0, 20.0, 3.0, 3.0])
-    pts[:, F_T] = -0.5 * torch.randint(0, TH, (p,), generator=g)
-    pts[:, F_TYPE] = torch.randint(0, NUM_AGENT_TYPES, (p,), generator=g).float()
-    pts[:, F_HAS_VEL] = (torch.rand(p, generator=g) < 0.8).float()
-    pts[:, [F_VX, F_VY]] *= pts[:, [F_HAS_VEL]]
-    sample = torch.repeat_interleave(torch.arange(b), torch.tensor(counts, dtype=torch.long))  # [P]
-    first = torch.cumsum(torch.tensor([0] + counts[:-1]), 0)  # [B]
-    rank = torch.arange(p) - first[sample]  # [P]
-    pts[:, F_IS_TARGET] = (rank < 3).float()
-    vel = torch.randn(b, 1, 2, generator=g)  # [B, 1, 2] m/step
-    hist = vel * (torch.arange(TH) - (TH - 1)).view(1, TH, 1).float()  # [B, Th, 2]
-    fut = vel * torch.arange(1, TF + 1).view(1, TF, 1).float()  # [B, Tf, 2]
-    return Batch(
-        points=pts,
-        point_sample=sample,
-        hist=hist,
-        hist_mask=torch.ones(b, TH, dtype=torch.bool),
-        fut=fut,
-        fut_mask=torch.ones(b, TF, dtype=torch.bool),
-        agent_type=torch.ones(b, dtype=torch.long),
-        sample_id=torch.arange(b),
-        origin=torch.zeros(b, 2, dtype=torch.float64),
-        heading=torch.zeros(b),
-    )
+    return random_batch(counts, seed, th=TH, tf=TF, has_vel=0.8)
 
 
 def with_points(batch: Batch, points: torch.Tensor, point_sample: torch.Tensor) -> Batch:
