@@ -15,6 +15,7 @@ from ust_bench.data.lane_shards import LaneSampleDataset, prepare_lane_shards, r
 from ust_bench.data.ngsim import (
     COLUMNS,
     FEET_TO_M,
+    OFFICIAL_NAMES,
     PROTOCOL_FILES,
     SPLITS,
     LaneRecording,
@@ -125,6 +126,18 @@ def test_dataset_ids() -> None:
     ids = dataset_ids(paths)
     assert [ids[Path(f"/raw/{s}.txt")] for s in PROTOCOL_FILES] == [1, 2, 3, 4, 5, 6]
     assert ids[Path("/raw/aa.txt")] == 7 and ids[Path("/raw/zz.txt")] == 8
+    official = [Path(f"/dl/{name}.txt") for name in OFFICIAL_NAMES]  # NGSIM's own names, same ids
+    assert [dataset_ids(official)[p] for p in official] == [1, 2, 3, 4, 5, 6]
+    with pytest.raises(InputError, match="is protocol file 'us101-0750-0805' again"):
+        dataset_ids([Path("/raw/us101-0750-0805.txt"), Path("/dl/trajectories-0750am-0805am.txt")])
+
+
+def test_official_us101_name_gets_lane_clamping(tmp_path: Path) -> None:
+    rows = [_row(1, f, 70.0, f, lane=lane) for f, lane in zip(range(1, 5), (5, 7, 8, 6), strict=True)]
+    official = read_table(_write(tmp_path / "trajectories-0820am-0835am.txt", rows))
+    i80 = read_table(_write(tmp_path / "trajectories-0400-0415.txt", rows))
+    assert official.dataset_id == 3 and official.lane.tolist() == [5, 6, 6, 6]
+    assert i80.dataset_id == 4 and i80.lane.tolist() == [5, 7, 8, 6]
 
 
 @pytest.mark.parametrize(

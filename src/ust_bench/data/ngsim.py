@@ -10,10 +10,11 @@ data rules; :mod:`ust_bench.data.windows_lane` cuts the samples. Every choice, a
   plus v_Class for the point ``type`` feature (the reference has no types). All 18 columns must be finite numbers.
 - **Units.** Feet become metres here and nowhere else: ``x = Local_X * 0.3048``, ``y = Local_Y * 0.3048``.
   The reference keeps feet and converts its RMSE at the end; the two are equal up to float rounding.
-- **Dataset ids.** The six protocol files (:data:`PROTOCOL_FILES`) are ids 1-6 by file stem. Any other ``*.txt``
+- **Dataset ids.** The six protocol files (:data:`PROTOCOL_FILES`, or NGSIM's own names :data:`OFFICIAL_NAMES`) are
+  ids 1-6 by file stem. Any other ``*.txt``
   stem gets an id from 7 upwards, in sorted order of the other stems of the same call (so the derived I-80
   extract ``i80-0400-0415`` alone is id 7).
-- **Lanes.** On US-101 (stems starting ``us101``) Lane_ID >= 6 becomes 6: the auxiliary lane and the ramps are
+- **Lanes.** On US-101 (protocol stems starting ``us101``) Lane_ID >= 6 becomes 6: the auxiliary lane and the ramps are
   one lane, as in the reference.
 - **Split.** Within each file, by vehicle id against ``max`` = the file's largest vehicle id: train id <=
   round(0.7 max), val <= round(0.8 max), test above. The reference computes ``0.7 * max`` in MATLAB single
@@ -103,6 +104,24 @@ PROTOCOL_FILES: Final[tuple[str, ...]] = (
     "i80-1700-1715",
     "i80-1715-1730",
 )
+
+#: NGSIM's own names of the same six files (the download's ``trajectories-*.txt``), by protocol stem: they get the
+#: same dataset ids and US-101 lane clamping, so the files need not be renamed.
+OFFICIAL_NAMES: Final[dict[str, str]] = {
+    "trajectories-0750am-0805am": "us101-0750-0805",
+    "trajectories-0805am-0820am": "us101-0805-0820",
+    "trajectories-0820am-0835am": "us101-0820-0835",
+    "trajectories-0400-0415": "i80-1600-1615",  # 4:00-4:15 pm
+    "trajectories-0500-0515": "i80-1700-1715",
+    "trajectories-0515-0530": "i80-1715-1730",
+}
+
+
+def protocol_stem(path: Path) -> str:
+    """The file's protocol stem (:data:`PROTOCOL_FILES`) if it is one of the six under either name, else its stem."""
+    stem = Path(path).stem
+    return OFFICIAL_NAMES.get(stem.lower(), stem)
+
 
 #: US-101 lane ids at or above this are clamped to it (auxiliary lane and ramps), as ``preprocess_data.m`` does.
 US101_MAX_LANE: Final[int] = 6
@@ -213,21 +232,30 @@ def split_bounds(max_id: int) -> tuple[int, int]:
 
 
 def dataset_ids(paths: Sequence[Path]) -> dict[Path, int]:
-    """Dataset id of each file: protocol stems 1-6, other stems 7, 8, ... in sorted order of stem.
+    """Dataset id of each file: the six protocol files 1-6 (by protocol or official name), other stems 7, 8, ...
+    in sorted order of stem.
 
     Args:
         paths: raw files of one conversion.
 
     Returns:
         path -> dataset id.
+
+    Raises:
+        InputError: two files are the same protocol file (e.g. under both names).
     """
     ids: dict[Path, int] = {}
-    others = sorted({Path(p).stem for p in paths if Path(p).stem not in PROTOCOL_FILES})
-    for p in paths:
-        stem = Path(p).stem
-        ids[Path(p)] = (
-            PROTOCOL_FILES.index(stem) + 1 if stem in PROTOCOL_FILES else len(PROTOCOL_FILES) + 1 + others.index(stem)
-        )
+    stems = {Path(p): protocol_stem(p) for p in paths}
+    others = sorted({s for s in stems.values() if s not in PROTOCOL_FILES})
+    seen: dict[str, Path] = {}
+    for p, stem in stems.items():
+        if stem in PROTOCOL_FILES:
+            if stem in seen and seen[stem] != p:
+                raise InputError(p, None, None, f"is protocol file {stem!r} again (already {seen[stem]})")
+            seen[stem] = p
+            ids[p] = PROTOCOL_FILES.index(stem) + 1
+        else:
+            ids[p] = len(PROTOCOL_FILES) + 1 + others.index(stem)
     return ids
 
 
@@ -448,7 +476,7 @@ def read_table(path: Path, *, dataset_id: int | None = None, block_bytes: int = 
         raise InputError(path, second, "Frame_ID", msg)
 
     stem = path.stem
-    if stem.lower().startswith("us101"):
+    if protocol_stem(path).lower().startswith("us101"):
         np.minimum(lane, US101_MAX_LANE, out=lane)
     ds_id = dataset_ids([path])[path] if dataset_id is None else dataset_id
 
