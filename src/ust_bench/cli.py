@@ -523,6 +523,7 @@ def plot_cmd(
     import numpy as np
     import torch
 
+    from ust_bench.data.schema import F_IS_TARGET, F_X, F_Y
     from ust_bench.plots import plot_scene
     from ust_bench.runner import prediction_dataset
 
@@ -557,6 +558,8 @@ def plot_cmd(
         if batch.lanes is not None:
             lanes = [world(batch.lanes[:, i])[0].numpy() for i in range(batch.lanes.shape[1]) if batch.lane_mask[0, i]]
         prob = None if pred.prob is None else pred.prob[0].numpy()
+        own = batch.points[:, F_IS_TARGET] == 1  # [P]
+        ctx = world(batch.points[~own][None, :, [F_X, F_Y]])[0].numpy()  # [N, 2] the encoder's context points
         path = plot_scene(
             out_file,
             history=hist,
@@ -564,6 +567,7 @@ def plot_cmd(
             predictions=world(pred.traj)[0].numpy(),
             probs=prob,
             lanes=lanes,
+            context=ctx,
             title=f"{name} on {dataset.value} sequence {sequence} (K = {pred.traj.shape[1]})",
         )
     except (InputError, FileNotFoundError, ValueError) as e:

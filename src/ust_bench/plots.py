@@ -1,9 +1,9 @@
 """Scene figures: the paper's Fig. 4 (section IV-C, qualitative Argoverse results).
 
 One scene in map metres: the candidate lane centerlines (grey, with their direction of travel), the neighbours'
-tracks (light grey), the target's observed history (blue, ending in a dot at the last observed position), its
-ground-truth future (red) and the K predicted futures (green; opacity and line width grow with the mode's
-probability, the most likely mode is drawn on top and labelled with its probability).
+tracks or the encoder's context points (light grey), the target's observed history (blue, ending in a dot at the
+last observed position), its ground-truth future (red) and the K predicted futures (green; opacity and line width
+grow with the mode's probability, the most likely mode is drawn on top and labelled with its probability).
 
 Rendering uses matplotlib's object API on an Agg canvas (no pyplot state, no GUI backend) and the PNG is written
 atomically (a temporary file in the same directory, then ``os.replace``).
@@ -59,6 +59,7 @@ def plot_scene(
     probs: np.ndarray | None,
     lanes: Sequence[np.ndarray],
     neighbours: Sequence[np.ndarray] | None = None,
+    context: np.ndarray | None = None,
     title: str = "",
     dpi: int = 150,
 ) -> Path:
@@ -76,6 +77,7 @@ def plot_scene(
         probs: [K] mode probabilities (any non-negative scores; normalised for display), or None for equal modes.
         lanes: candidate centerlines, each [S, 2], m, in the direction of travel, best first.
         neighbours: other agents' tracks, each [T, 2], m (NaN rows break the line), or None.
+        context: [N, 2] the context points the encoder saw (other agents' observed positions), m, or None.
         title: figure title.
         dpi: resolution; the figure is 6.4 x 6.4 inches.
 
@@ -106,6 +108,7 @@ def plot_scene(
         p = p / p.sum()
     lane_arrs = [_as_xy(f"lanes[{i}]", ln) for i, ln in enumerate(lanes)]
     nb_arrs = [_as_xy(f"neighbours[{i}]", nb) for i, nb in enumerate(neighbours or [])]
+    ctx = None if context is None or len(context) == 0 else _as_xy("context", context)
 
     fig = Figure(figsize=(6.4, 6.4), dpi=dpi)
     FigureCanvasAgg(fig)
@@ -137,6 +140,9 @@ def plot_scene(
         last = nb[np.isfinite(nb).all(axis=1)]
         if len(last):
             ax.plot(*last[-1], marker="o", markersize=3.0, color=_NEIGHBOUR, zorder=3)
+
+    if ctx is not None:
+        ax.scatter(ctx[:, 0], ctx[:, 1], s=6, color=_NEIGHBOUR, edgecolors="none", zorder=3)
 
     order = np.argsort(p, kind="stable")  # least likely first, so the most likely is drawn on top
     p_max = float(p.max())
@@ -174,12 +180,17 @@ def plot_scene(
     handles = [
         Line2D([], [], color=_HISTORY, linewidth=2.4, marker="o", markevery=[-1], label="observed history"),
         Line2D([], [], color=_PREDICTION, linewidth=2.4, label=f"predictions (K={k})"),
-        Line2D([], [], color=_LANE, linewidth=1.0, linestyle=(0, (5, 4)), label="candidate centerlines"),
     ]
+    if lane_arrs:
+        handles.append(Line2D([], [], color=_LANE, linewidth=1.0, linestyle=(0, (5, 4)), label="candidate centerlines"))
     if fut is not None:
         handles.insert(1, Line2D([], [], color=_TRUTH, linewidth=1.8, marker="*", markevery=[-1], label="ground truth"))
     if nb_arrs:
         handles.append(Line2D([], [], color=_NEIGHBOUR, linewidth=1.2, label="other agents"))
+    if ctx is not None:
+        handles.append(
+            Line2D([], [], color=_NEIGHBOUR, marker="o", markersize=3, linestyle="none", label="context points")
+        )
     ax.legend(handles=handles, loc="best", fontsize=8, framealpha=0.9)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
