@@ -99,3 +99,16 @@ def test_bad_shapes_raise(tmp_path: Path, change: dict[str, object], message: st
     with pytest.raises(ValueError, match=message):
         plot_scene(tmp_path / "bad.png", **scene)
     assert not (tmp_path / "bad.png").exists()
+
+
+def test_context_points_are_drawn(tmp_path: Path) -> None:
+    scene = _scene() | {"neighbours": None, "lanes": []}
+    origin = np.array([2650.0, 1140.0])
+    rng = np.random.default_rng(0)
+    ctx = origin + rng.uniform([-25.0, 4.0], [-5.0, 12.0], size=(60, 2))  # [N, 2] away from every track
+    bare = imread(plot_scene(tmp_path / "bare.png", **scene))
+    shown = imread(plot_scene(tmp_path / "ctx.png", context=ctx, **scene))
+    grey = (0xBD, 0xBD, 0xBD)
+    assert _colour_pixels(shown, grey, tol=0.04) > _colour_pixels(bare, grey, tol=0.04) + 200
+    with pytest.raises(ValueError, match="context must be"):
+        plot_scene(tmp_path / "bad.png", context=np.zeros((3, 3)), **scene)
