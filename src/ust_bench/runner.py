@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -139,7 +140,10 @@ def train(
         num_sanity_val_steps=0,
     )
     run_dir.mkdir(parents=True, exist_ok=True)
-    trainer.fit(model, datamodule=dm, ckpt_path=str(last) if resume else None)
+    with warnings.catch_warnings():
+        if resume:  # the checkpoints being resumed from are expected there
+            warnings.filterwarnings("ignore", message=r"Checkpoint directory .* exists and is not empty")
+        trainer.fit(model, datamodule=dm, ckpt_path=str(last) if resume else None)
     seconds = time.perf_counter() - t0
     best = Path(checkpoint.best_model_path) if checkpoint.best_model_path else last
     score = checkpoint.best_model_score
