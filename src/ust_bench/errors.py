@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 
 class InputError(ValueError):
     """Bad input: names the file, the 1-based line (or row) and the field that is wrong.
@@ -26,3 +28,19 @@ class InputError(ValueError):
         if field is not None:
             where += f" [{field}]"
         super().__init__(f"{where}: {message}")
+
+
+def first_duplicate(key: np.ndarray) -> tuple[int, int] | None:
+    """The rows of the repeated key that sorts first, if any row key repeats (vectorised; for readers' checks).
+
+    Args:
+        key: [R] integer key per row, e.g. ``frame * n_tracks + track``.
+
+    Returns:
+        (earlier row, later row) of that key in row order, or None when every key is unique.
+    """
+    order = np.argsort(key, kind="stable")  # equal keys keep row order
+    dup = np.flatnonzero(key[order][1:] == key[order][:-1])
+    if not len(dup):
+        return None
+    return int(order[dup[0]]), int(order[dup[0] + 1])

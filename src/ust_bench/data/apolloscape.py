@@ -21,7 +21,7 @@ import numpy as np
 from ust_bench.data.files import discover_files
 from ust_bench.data.spec import APOLLOSCAPE
 from ust_bench.data.windows import Recording
-from ust_bench.errors import InputError
+from ust_bench.errors import InputError, first_duplicate
 
 FIELDS: Final[tuple[str, ...]] = (
     "frame_id",
@@ -106,11 +106,9 @@ def parse_file(path: Path) -> np.ndarray:
             "object_type",
             f"unknown type code {int(typ[row])}; valid: {sorted(APOLLOSCAPE.type_map)}",
         )
-    key = frame.astype(np.int64) * (1 << 32) + obj.astype(np.int64)
-    order = np.argsort(key, kind="stable")
-    dup = np.flatnonzero(key[order][1:] == key[order][:-1])
-    if len(dup):
-        first, second = sorted((int(order[dup[0]]), int(order[dup[0] + 1])))
+    dup = first_duplicate(frame.astype(np.int64) * (1 << 32) + obj.astype(np.int64))
+    if dup is not None:
+        first, second = dup
         raise InputError(
             path,
             numbered[second][0],

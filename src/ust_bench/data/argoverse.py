@@ -38,7 +38,7 @@ import pyarrow.parquet as pq
 
 from ust_bench.data.spec import ARGOVERSE1, ARGOVERSE2, AV1_RAW_TYPE, DatasetSpec
 from ust_bench.data.windows import Recording
-from ust_bench.errors import InputError
+from ust_bench.errors import InputError, first_duplicate
 
 # ----------------------------------------------------------------------------------------------------------------
 # Dataset facts
@@ -229,11 +229,9 @@ def read_av1_csv(path: str | Path, spec: DatasetSpec = ARGOVERSE1) -> tuple[Reco
     uniq, step = np.unique(ts, return_inverse=True)  # step = rank of the row's timestamp
     step = step.astype(np.int64)
     track = track.astype(np.int64)
-    key = step * len(track_ids) + track
-    order = np.argsort(key, kind="stable")
-    dup = np.flatnonzero(key[order][1:] == key[order][:-1])
-    if len(dup):
-        r = int(order[dup[0] + 1])
+    dup = first_duplicate(step * len(track_ids) + track)
+    if dup is not None:
+        r = dup[1]
         raise InputError(
             path, r + line0, "TRACK_ID", f"duplicate row for track {track_ids[track[r]]} at this TIMESTAMP"
         )
@@ -368,11 +366,9 @@ def read_av2_scenario(path: str | Path, spec: DatasetSpec = ARGOVERSE2) -> tuple
             raise InputError(path, _first_row(type_codes == j), "object_type", f"unknown value {v!r}")
         lut[j] = AV2_OBJECT_TYPES[v]
     track = track.astype(np.int64)
-    key = step * len(track_ids) + track
-    order = np.argsort(key, kind="stable")
-    dup = np.flatnonzero(key[order][1:] == key[order][:-1])
-    if len(dup):
-        r = int(order[dup[0] + 1])
+    dup = first_duplicate(step * len(track_ids) + track)
+    if dup is not None:
+        r = dup[1]
         raise InputError(path, r + 1, "track_id", f"duplicate row for track {track_ids[track[r]]} at this timestep")
 
     focal_id = table.column("focal_track_id")[0].as_py()
