@@ -24,7 +24,7 @@ from torch import nn
 from ust_bench.data.batch import Batch
 from ust_bench.models.decoders.base import Prediction
 from ust_bench.models.decoders.lstm import LSTMDecoder
-from ust_bench.models.layers import last_observed_state
+from ust_bench.models.layers import history_sequence, last_observed_state
 from ust_bench.models.map_baselines import LSTMMap, NNMap
 
 
@@ -172,13 +172,7 @@ class HistoryLSTM(Baseline):
         self.decoder = LSTMDecoder(hidden, hist_steps, fut_steps, hidden=hidden, dropout=dropout, squared=squared)
 
     def forward(self, batch: Batch) -> Prediction:
-        hist, m = batch.hist, batch.hist_mask  # [B, Th, 2], [B, Th]
-        both = (m[:, 1:] & m[:, :-1]).unsqueeze(-1)  # [B, Th-1, 1]
-        disp = torch.where(both, hist[:, 1:] - hist[:, :-1], 0.0)  # [B, Th-1, 2]
-        disp = torch.cat([torch.zeros_like(hist[:, :1]), disp], dim=1)  # [B, Th, 2]
-        pos = hist * m.unsqueeze(-1)  # [B, Th, 2]
-        seq = torch.cat([pos, disp, m.unsqueeze(-1).to(hist.dtype)], dim=2)  # [B, Th, 5]
-        _, (h, _) = self.encoder(seq)  # h: [layers, B, H]
+        _, (h, _) = self.encoder(history_sequence(batch.hist, batch.hist_mask))  # h: [layers, B, H]
         return self.decoder(h[-1], batch)
 
     def loss(self, pred: Prediction, batch: Batch, weight: torch.Tensor | None = None) -> torch.Tensor:

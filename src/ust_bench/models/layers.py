@@ -177,6 +177,23 @@ def masked_max(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return out.masked_fill(~mask.any(dim=1, keepdim=True), 0.0)
 
 
+def history_sequence(hist: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """The history LSTMs' input sequence: position, displacement from the previous step and the mask, per step.
+
+    Args:
+        hist: [R, Th, 2] positions (m); masked steps are zeroed here.
+        mask: [R, Th] bool, observed steps.
+
+    Returns:
+        [R, Th, 5] float features; a displacement is 0 unless both of its steps are observed.
+    """
+    both = (mask[:, 1:] & mask[:, :-1]).unsqueeze(-1)  # [R, Th-1, 1]
+    disp = torch.where(both, hist[:, 1:] - hist[:, :-1], 0.0)  # [R, Th-1, 2]
+    disp = torch.cat([torch.zeros_like(hist[:, :1]), disp], dim=1)  # [R, Th, 2]
+    pos = hist * mask.unsqueeze(-1)  # [R, Th, 2]
+    return torch.cat([pos, disp, mask.unsqueeze(-1).to(hist.dtype)], dim=2)  # [R, Th, 5]
+
+
 def last_observed_state(hist: torch.Tensor, hist_mask: torch.Tensor) -> tuple[torch.Tensor, ...]:
     """The target's last observed position and its per-step velocity from its last two observations.
 

@@ -44,6 +44,7 @@ from ust_bench.models.decoders.centerline import (
     trajectory_from_frame,
 )
 from ust_bench.models.decoders.lstm import LSTMDecoder
+from ust_bench.models.layers import history_sequence
 
 #: Training histories compared per chunk in :meth:`NNMap.forward` (bounds the [Q, N] distance matrices' memory).
 NN_CHUNK: Final[int] = 65536
@@ -257,12 +258,7 @@ class LSTMMap(MapBaseline):
         b, k = batch.batch_size, self.num_modes
         plan = plan_frames(batch, self.training, k)
         fb, s0 = frenet_batch(batch, plan, with_points=False)
-        hist, m = fb.hist, fb.hist_mask  # [R, Th, 2], [R, Th]
-        both = (m[:, 1:] & m[:, :-1]).unsqueeze(-1)  # [R, Th-1, 1]
-        disp = torch.where(both, hist[:, 1:] - hist[:, :-1], 0.0)  # [R, Th-1, 2]
-        disp = torch.cat([torch.zeros_like(hist[:, :1]), disp], dim=1)  # [R, Th, 2]
-        seq = torch.cat([hist, disp, m.unsqueeze(-1).to(hist.dtype)], dim=2)  # [R, Th, 5]
-        _, (h, _) = self.encoder(seq)  # h: [layers, R, H]
+        _, (h, _) = self.encoder(history_sequence(fb.hist, fb.hist_mask))  # h: [layers, R, H]; hist 0 where masked
         sd = self.decoder(h[-1], fb).traj[:, 0]  # [R, Tf, 2]
         lane_xy = trajectory_from_frame(sd, plan.lanes, s0)  # [R, Tf, 2]
         traj = assemble_modes(lane_xy, _repeat_best(lane_xy, b, k), plan, k)  # [B, K, Tf, 2]
