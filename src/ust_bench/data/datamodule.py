@@ -28,11 +28,18 @@ from ust_bench.data.windows import Recording, WindowParams
 
 @dataclass(frozen=True)
 class Reader:
-    """What a raw-format module offers the generic pipeline."""
+    """What a raw-format module offers the generic pipeline.
+
+    Attributes:
+        discover: ``--raw`` -> the raw files.
+        split_files: raw files -> split name -> files.
+        read: one raw file -> its recordings, for point-set shards; None for a datamodule that overrides
+            ``run_prepare`` (NGSIM's lazy form).
+    """
 
     discover: Callable[[Any], list[Path]]
     split_files: Callable[[list[Path]], dict[str, list[Path]]]
-    read: Callable[[Path], list[Recording]]
+    read: Callable[[Path], list[Recording]] | None
 
 
 def concat_splits(parts: list[SplitArrays]) -> SplitArrays:
@@ -144,6 +151,7 @@ class PointSetDataModule(L.LightningDataModule):
         progress: Callable[[Path], None] | None = None,
     ) -> tuple[Path, dict[str, Any], bool]:
         """Convert (or find cached) shards; returns (directory, manifest, reused)."""
+        assert self.reader.read is not None, f"{type(self).__name__} must override run_prepare"
         return prepare(
             self.spec,
             self.reader.read,
@@ -368,12 +376,6 @@ DATAMODULES["argoverse"] = ArgoverseDataModule
 DATAMODULES["argoverse2"] = Argoverse2DataModule
 
 
-def _read_ngsim(path: Path) -> Any:
-    from ust_bench.data import ngsim
-
-    return ngsim.iter_recordings(ngsim.read_table(path))
-
-
 def _ngsim_splits(files: list[Path]) -> dict[str, list[Path]]:
     from ust_bench.data.lane_shards import READER_SPLITS
 
@@ -397,7 +399,7 @@ class NgsimDataModule(PointSetDataModule):
     """
 
     spec = NGSIM
-    reader = Reader(_ngsim_discover, _ngsim_splits, _read_ngsim)
+    reader = Reader(_ngsim_discover, _ngsim_splits, None)  # prepared by run_prepare below
 
     @classmethod
     def make_params(cls, context_range: float | None = None, align_heading: bool = False) -> Any:
@@ -450,17 +452,19 @@ class NgsimDataModule(PointSetDataModule):
     def prediction_dataset(self, raw: Path | list[Path]) -> Dataset:
         """The protocol's test-split samples of raw files (NGSIM has no separate test input: the split is by
         vehicle id within each file), windowed with this module's box."""
-        from ust_bench.data.lane_shards import LaneSampleDataset, read_lane_split
-
         directory, manifest, _ = self.run_prepare({"test": self.reader.discover(raw)})
         if manifest["splits"]["test"]["samples"] == 0:
             raise ValueError(f"{raw}: no test-split sample in the input")
-        return LaneSampleDataset([read_lane_split(directory, "test")], self.params, spec=self.spec)
+        return self._lane_dataset(directory, ["test"], augment=False)
 
     def open_splits(self, names: list[str], augment: bool) -> Dataset:
+        return self._lane_dataset(self._dir, names, augment)
+
+    def _lane_dataset(self, directory: Path, names: list[str], augment: bool) -> Dataset:
+        """Prepared splits of ``directory``, windowed per batch with this module's box."""
         from ust_bench.data.lane_shards import LaneSampleDataset, read_lane_split
 
-        splits = [read_lane_split(self._dir, s) for s in names]
+        splits = [read_lane_split(directory, s) for s in names]
         return LaneSampleDataset(splits, self.params, spec=self.spec, augment_rotation=augment, seed=self.seed)
 
 
