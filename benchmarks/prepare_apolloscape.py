@@ -4,7 +4,7 @@ Three measurements, each into a fresh temporary cache root so nothing is reused:
 
 1. ``ust-bench prepare apolloscape --raw RAW --out TMP`` as a subprocess: the whole user-visible cost, Python start
    and imports included. Target: under 15 s on the 2-core development machine.
-2. The same conversion in-process (``ApolloScapeDataModule.prepare_data``, the code path the CLI calls): the
+2. The same conversion in-process (``PointSetDataModule.prepare_data``, the code path the CLI calls): the
    conversion alone, without start-up.
 3. Decoding the prepared shards: ``read_split`` of every split, then gathering every batch of a shuffled epoch with
    ``PointSetDataset.__getitems__``. Target: over 10M points/s (the figure issue 2 quotes for this layout).
@@ -32,9 +32,10 @@ from typing import Any, Final
 
 import numpy as np
 
-from ust_bench.data.datamodule import ApolloScapeDataModule
+from ust_bench.data.datamodule import PointSetDataModule
 from ust_bench.data.dataset import PointSetDataset
 from ust_bench.data.shards import read_split
+from ust_bench.datasets import DATASETS
 from ust_bench.paths import real_data_root
 
 PREPARE_TARGET_S: Final[float] = 15.0  # issue 2: the whole real train set, Python start included
@@ -68,12 +69,12 @@ def time_subprocess(raw: Path, root: Path) -> tuple[float, float]:
     return seconds, cpu
 
 
-def time_in_process(raw: Path, root: Path) -> tuple[float, float, ApolloScapeDataModule]:
+def time_in_process(raw: Path, root: Path) -> tuple[float, float, PointSetDataModule]:
     """Wall and CPU seconds of the in-process conversion (imports already done).
 
     CPU seconds (this process, all threads) tell how much of the wall time other load on a shared machine took.
     """
-    dm = ApolloScapeDataModule(raw=raw, cache_root=root)
+    dm = PointSetDataModule(DATASETS["apolloscape"], raw=raw, cache_root=root)
     t0, c0 = time.perf_counter(), time.process_time()
     dm.prepare_data()
     seconds, cpu = time.perf_counter() - t0, time.process_time() - c0

@@ -22,9 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ust_bench.data.argoverse import ARGOVERSE1, SkipSequence, read_av1_csv, read_av2_scenario
-from ust_bench.data.maps import candidate_centerlines, read_av2_map
 from ust_bench.data.windows import WindowParams, window_recording
+from ust_bench.datasets.argoverse.maps import candidate_centerlines, read_av2_map
+from ust_bench.datasets.argoverse.reader import ARGOVERSE1, SkipRecording, read_av1_csv, read_av2_scenario
 from ust_bench.paths import real_data_root
 
 DATA = real_data_root()
@@ -46,7 +46,7 @@ def convert_pass(files: list[Path], params: WindowParams) -> dict[str, float]:
         t0 = time.perf_counter()
         try:
             rec, _ = read_av1_csv(path)
-        except SkipSequence:
+        except SkipRecording:
             skipped += 1
             continue
         read_s += time.perf_counter() - t0

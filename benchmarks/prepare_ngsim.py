@@ -7,13 +7,13 @@ process so that the simulation's memory counts nowhere. Two layouts of the same 
 (one space between columns, what our generator writes) and ``padded`` (runs of spaces and indented lines, as
 NGSIM's own text files are), since whitespace normalisation is a real part of the cost.
 
-What "windowing" means here: NGSIM is prepared lazily (``ust_bench.data.lane_shards``). ``prepare`` parses, applies
+What "windowing" means here: NGSIM is prepared lazily (``ust_bench.datasets.ngsim.store``). ``prepare`` parses, applies
 the protocol (feet -> metres, split, segments, sample rule) and writes each recording's rows and the sample index;
 the point sets are cut per batch when training. So the benchmark times both halves:
 
 1. ``prepare`` (the CLI's ``prepare ngsim``): parse + protocol + sample index + parquet, in a fresh child process
    per layout, with that process's peak RSS. Its rows/s is compared with the 500k target.
-2. per-batch windowing (``LaneSampleDataset.__getitems__``) of random training batches of 128, UST (+-90 ft) and
+2. per-batch windowing (``HighwaySampleDataset.__getitems__``) of random training batches of 128, UST (+-90 ft) and
    UST-180 (+-180 ft), in samples/s, against the reference it must not slow down: a UST training step
    (forward + backward + Adam, paper model) on the same batches, measured in the same run.
 3. opt-in ``--materialise``: windowing every sample at once (what a materialised point-set cache would have to do
@@ -57,7 +57,7 @@ def make_file(out_dir: Path, rows_target: int, seed: int, padded: bool) -> Path:
     n_vehicles = int(rows_target / ROWS_PER_VEHICLE * 1.1) + 1
     duration = n_vehicles / 2.7  # the default demand: 400 vehicles in 150 s
     code = (
-        "import sys; from pathlib import Path; from ust_bench.data.synthetic_highway import write_ngsim; "
+        "import sys; from pathlib import Path; from ust_bench.datasets.ngsim.synthetic import write_ngsim; "
         f"print(write_ngsim(Path(sys.argv[1]), n_vehicles={n_vehicles}, duration_s={duration:.1f}, seed={seed}, "
         f"padded={padded}))"
     )
@@ -67,9 +67,10 @@ def make_file(out_dir: Path, rows_target: int, seed: int, padded: bool) -> Path:
 
 def _prepare_child(raw: str, cache: str, out: Any) -> None:
     """Runs in a fresh process: time ``prepare`` alone and report its peak RSS."""
-    from ust_bench.data.datamodule import NgsimDataModule
+    from ust_bench.data.datamodule import PointSetDataModule
+    from ust_bench.datasets import DATASETS
 
-    dm = NgsimDataModule(raw=Path(raw), cache_root=Path(cache))
+    dm = PointSetDataModule(DATASETS["ngsim"], raw=Path(raw), cache_root=Path(cache))
     base_rss = peak_rss_mb()
     t0 = time.perf_counter()
     directory, manifest, reused = dm.run_prepare()
@@ -104,19 +105,19 @@ def time_batches(directory: Path, n_batches: int, seed: int) -> dict[str, Any]:
     """Per-batch windowing of random training batches, and a UST training step on the same batches."""
     import torch
 
-    from ust_bench.data.lane_shards import LaneSampleDataset, read_lane_split
-    from ust_bench.data.spec import NGSIM
-    from ust_bench.data.windows_lane import UST180_CONTEXT, UST_CONTEXT
+    from ust_bench.datasets.ngsim.highway import UST180_CONTEXT, UST_CONTEXT
+    from ust_bench.datasets.ngsim.spec import NGSIM
+    from ust_bench.datasets.ngsim.store import HighwaySampleDataset, read_highway_split
     from ust_bench.models import build_ust
 
     t0 = time.perf_counter()
-    split = read_lane_split(directory, "train")
+    split = read_highway_split(directory, "train")
     res: dict[str, Any] = {"load_train_s": time.perf_counter() - t0, "train_samples": len(split)}
     rng = np.random.default_rng(seed)
     picks = [rng.choice(len(split), BATCH, replace=False) for _ in range(n_batches)]
     batches = None
     for name, params in (("ust", UST_CONTEXT), ("ust180", UST180_CONTEXT)):
-        ds = LaneSampleDataset([split], params)
+        ds = HighwaySampleDataset([split], params)
         t0 = time.perf_counter()
         for r in range(len(ds.recordings)):
             ds.index(r)
@@ -151,14 +152,14 @@ def time_batches(directory: Path, n_batches: int, seed: int) -> dict[str, Any]:
 
 def time_materialise(raw: Path) -> dict[str, Any]:
     """Window every sample of every recording at once (UST box), counting and dropping the point sets."""
-    from ust_bench.data.ngsim import iter_recordings, read_table
-    from ust_bench.data.windows_lane import UST_CONTEXT, window_lane_recording
+    from ust_bench.datasets.ngsim.highway import UST_CONTEXT, window_highway_recording
+    from ust_bench.datasets.ngsim.reader import iter_recordings, read_table
 
     t0 = time.perf_counter()
     table = read_table(raw)
     samples = points = 0
     for rec in iter_recordings(table):
-        out = window_lane_recording(rec, params=UST_CONTEXT)
+        out = window_highway_recording(rec, params=UST_CONTEXT)
         samples += len(out)
         points += sum(len(p) for p in out.points)
         del out

@@ -43,10 +43,10 @@ if "OMP_WAIT_POLICY" not in os.environ and "--omp-passive" in sys.argv:
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from ust_bench.data.apolloscape import read_train_file, split_files  # noqa: E402
 from ust_bench.data.batch import Batch  # noqa: E402
-from ust_bench.data.spec import APOLLOSCAPE  # noqa: E402
 from ust_bench.data.windows import WindowParams, window_recording  # noqa: E402
+from ust_bench.datasets.apolloscape.reader import read_train_file, split_files  # noqa: E402
+from ust_bench.datasets.apolloscape.spec import APOLLOSCAPE  # noqa: E402
 from ust_bench.models import UST, USTEncoder, build_decoder  # noqa: E402
 from ust_bench.paths import real_data_root  # noqa: E402
 

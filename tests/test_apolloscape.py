@@ -14,10 +14,11 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from ust_bench.data import apolloscape
 from ust_bench.data.shards import MANIFEST, ROW_GROUP, prepare, read_split
-from ust_bench.data.spec import APOLLOSCAPE, METRIC_CLASSES, AgentType
+from ust_bench.data.spec import METRIC_CLASSES, AgentType
 from ust_bench.data.windows import WindowParams, window_recording
+from ust_bench.datasets.apolloscape import reader as apolloscape
+from ust_bench.datasets.apolloscape.spec import APOLLOSCAPE
 from ust_bench.errors import InputError
 
 GOOD = [

@@ -13,15 +13,16 @@ import pyarrow.parquet as pq
 import pytest
 
 from conftest import require_path as _require
-from ust_bench.data.argoverse import (
+from ust_bench.data.spec import AgentType
+from ust_bench.data.windows import WindowParams, window_recording
+from ust_bench.datasets.argoverse.reader import (
     AV2_OBJECT_TYPES,
-    SkipSequence,
+    SkipRecording,
     av2_map_path,
     read_av1_csv,
     read_av2_scenario,
 )
-from ust_bench.data.spec import ARGOVERSE1, ARGOVERSE2, AV2_TYPE_MAP, AgentType
-from ust_bench.data.windows import WindowParams, window_recording
+from ust_bench.datasets.argoverse.spec import ARGOVERSE1, ARGOVERSE2, AV2_TYPE_MAP
 from ust_bench.errors import InputError
 from ust_bench.paths import real_data_root
 
@@ -167,10 +168,10 @@ def test_av1_fixture_steps_are_timestamp_ranks_and_t_is_real(tmp_path: Path) -> 
 
 def test_av1_skips_sequences_without_a_usable_agent(tmp_path: Path) -> None:
     no_agent = [ln for ln in _fixture_rows() if ",AGENT," not in ln]
-    with pytest.raises(SkipSequence, match="no AGENT track") as exc:
+    with pytest.raises(SkipRecording, match="no AGENT track") as exc:
         read_av1_csv(_write(tmp_path, no_agent))
     assert exc.value.reason == "no AGENT track"
-    with pytest.raises(SkipSequence, match="19 of the first 20"):
+    with pytest.raises(SkipRecording, match="19 of the first 20"):
         read_av1_csv(_write(tmp_path, _fixture_rows(agent_steps=19)))
 
 
@@ -332,11 +333,11 @@ def test_av2_fixture_and_skip(tmp_path: Path) -> None:
     assert info.target_id == "7" and info.t_origin == pytest.approx(1.5e9) and info.map_id is None
     assert len(window_recording(rec, ARGOVERSE2, WindowParams())) == 1
     pq.write_table(_av2_table(focal_steps=49), p)
-    with pytest.raises(SkipSequence, match="49 of the first 50"):
+    with pytest.raises(SkipRecording, match="49 of the first 50"):
         read_av2_scenario(p)
     t = _av2_table()
     pq.write_table(t.filter(pa.compute.not_equal(t["track_id"], "7")), p)
-    with pytest.raises(SkipSequence, match="no rows"):
+    with pytest.raises(SkipRecording, match="no rows"):
         read_av2_scenario(p)
 
 

@@ -8,6 +8,7 @@ import torch
 from ust_bench.data.batch import Batch
 from ust_bench.data.schema import NUM_POINT_FIELDS
 from ust_bench.models.baselines import BASELINES, ConstantVelocity, HistoryLSTM, KalmanCV, build_baseline
+from ust_bench.registry import NETWORKS
 
 TH, TF = 6, 6
 
@@ -46,7 +47,7 @@ def test_contract(name: str) -> None:
     pred = model(batch)
     k = getattr(model, "num_modes", 1)
     assert pred.traj.shape == (4, k, TF, 2) and torch.isfinite(pred.traj).all()
-    if model.trainable:
+    if name in NETWORKS:  # trainable baselines (ust_bench.registry)
         loss = model.loss(pred, batch)
         loss.backward()
         assert all(p.grad is not None for p in model.parameters())

@@ -130,7 +130,7 @@ def model(seed: int = 0, **kw: float) -> tuple[USTEncoder, CenterlineDecoder]:
 def run(enc: USTEncoder, dec: CenterlineDecoder, batch: Batch, train: bool = False) -> CenterlinePrediction:
     enc.train(train)
     dec.train(train)
-    return dec.forward_with_encoder(enc, batch, generator=torch.Generator().manual_seed(7))
+    return dec(enc, batch, generator=torch.Generator().manual_seed(7))
 
 
 @pytest.mark.parametrize("train", [True, False])
@@ -254,22 +254,21 @@ def test_fork_min_over_k_beats_the_top_mode() -> None:
     assert fde6 < 1e-3 and fde1 > 2.0, (fde6.item(), fde1.item())
 
 
-def test_plain_forward_and_a_foreign_prediction_are_refused() -> None:
+def test_a_foreign_prediction_is_refused() -> None:
     enc, dec = model()
     batch = scene([1])
-    with pytest.raises(TypeError, match="forward_with_encoder"):
-        dec(torch.zeros(1, enc.out_dim), batch)
     with pytest.raises(ValueError, match="CenterlinePrediction"):
         dec.loss(Prediction(traj=torch.zeros(1, K, TF, 2)), batch)
 
 
 def test_real_argoverse2_scenario() -> None:
     from conftest import require_data
-    from ust_bench.data.datamodule import DATAMODULES
+    from ust_bench.data.datamodule import PointSetDataModule
+    from ust_bench.datasets import DATASETS
 
     raw = require_data("argoverse2", "forecasting_scenarios")
     with tempfile.TemporaryDirectory() as tmp:
-        dm = DATAMODULES["argoverse2"](raw=str(raw), cache_root=tmp)
+        dm = PointSetDataModule(DATASETS["argoverse2"], raw=str(raw), cache_root=tmp)
         dm.prepare_data()
         dm.setup()
         batch = dm.dataset("train").__getitems__([0])

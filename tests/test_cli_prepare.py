@@ -120,7 +120,7 @@ def test_prepare_ngsim_then_no_op_and_bad_file(tmp_path: Path) -> None:
     a malformed file exits 2 naming file, line and column, with nothing written."""
     import json
 
-    from ust_bench.data.synthetic_highway import write_ngsim
+    from ust_bench.datasets.ngsim.synthetic import write_ngsim
 
     raw = tmp_path / "raw"
     write_ngsim(raw, n_vehicles=60, duration_s=40, seed=0)

@@ -23,17 +23,17 @@ import pytest
 import torch
 from typer.testing import CliRunner, Result
 
-from ust_bench import runner
+from ust_bench.bench import runner
+from ust_bench.bench.records import read_records
 from ust_bench.cli import app
-from ust_bench.data.datamodule import DATAMODULES, PointSetDataModule
+from ust_bench.data.datamodule import PointSetDataModule
 from ust_bench.data.spec import METRIC_CLASSES
-from ust_bench.data.synthetic import write_apolloscape, write_apolloscape_test
-from ust_bench.data.synthetic_highway import write_ngsim
+from ust_bench.datasets import DATASETS
+from ust_bench.datasets.apolloscape.leaderboard import APOLLOSCAPE_TABLE, read_apolloscape_rows, score_apolloscape
+from ust_bench.datasets.apolloscape.synthetic import write_apolloscape, write_apolloscape_test
+from ust_bench.datasets.ngsim.synthetic import write_ngsim
 from ust_bench.models.decoders import DECODERS
 from ust_bench.models.forecaster import Forecaster
-from ust_bench.published import APOLLOSCAPE_TABLE
-from ust_bench.results import read_records
-from ust_bench.scoring import read_apolloscape_rows, score_apolloscape
 
 CLASSES = ("vehicle", "pedestrian", "bicycle")
 #: Decoders that need a lane table (the CLI falls back to a map-free decoder without one).
@@ -76,7 +76,7 @@ def checkpoint(data: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) 
 
 def apollo_dm(data: dict[str, Path], **kw: Any) -> PointSetDataModule:
     """The prepared synthetic ApolloScape datamodule (default cache: the test's isolated home)."""
-    dm = DATAMODULES["apolloscape"](raw=data["apollo"], **kw)
+    dm = PointSetDataModule(DATASETS["apolloscape"], raw=data["apollo"], **kw)
     dm.prepare_data()
     dm.setup()
     return dm
@@ -234,7 +234,7 @@ def test_eval_ngsim_json(data: dict[str, Path]) -> None:
     assert list(got["rmse"]) == ["1s", "2s", "3s", "4s", "5s"]
     rmse = finite_numbers(got["rmse"])
     assert all(a < b for a, b in zip(rmse, rmse[1:], strict=False)), rmse  # constant velocity drifts with horizon
-    dm = DATAMODULES["ngsim"](raw=data["ngsim"])
+    dm = PointSetDataModule(DATASETS["ngsim"], raw=data["ngsim"])
     dm.prepare_data()
     dm.setup()
     assert got["count"] == samples(dm, "test") > 0
@@ -249,8 +249,8 @@ def reference_scores(net: torch.nn.Module, data: dict[str, Path]) -> dict[str, A
     Predictions are matched to the ground truth by (frame id, object id); only the considered objects of each
     sequence score, type 5 never; ADE pools every (object, frame) error per class, FDE the last frame's.
     """
-    dm = DATAMODULES["apolloscape"](raw=data["test_input"])
-    ds = runner.prediction_dataset(dm, data["test_input"])
+    dm = PointSetDataModule(DATASETS["apolloscape"], raw=data["test_input"])
+    ds = dm.prediction_dataset(data["test_input"])
     batch = ds.__getitems__(list(range(len(ds))))
     with torch.no_grad():
         net.eval()
@@ -326,8 +326,8 @@ def test_predict_writes_a_submission_that_scores_as_the_python_reference(
             assert scored[avg][c] == pytest.approx(want[avg][c], rel=1e-9), (avg, c)
     # The library's own submission path gives the same file and the same score.
     py_dir = tmp_path / "py"
-    dm = DATAMODULES["apolloscape"](raw=data["test_input"])
-    written = runner.predict_submission("apolloscape", net, dm, data["test_input"], py_dir)
+    dm = PointSetDataModule(DATASETS["apolloscape"], raw=data["test_input"])
+    written = runner.predict_submission(net, dm, data["test_input"], py_dir)
     assert written[0].read_text() == result.read_text()
     assert score_apolloscape(written[0], data["test_gt"], data["test_considered"]) == scored
 
@@ -403,7 +403,7 @@ def test_ngsim_checkpoint_keeps_the_context_range_in_feet(
     net, _, _ = runner.load_predictor(ckpt, None, 16, 25)
     by_box = {}
     for box in (90.0, 180.0):
-        dm = DATAMODULES["ngsim"](raw=data["ngsim"], params=DATAMODULES["ngsim"].make_params(box), cache_root=fresh)
+        dm = runner.make_datamodule("ngsim", data["ngsim"], None, context_range=box, cache=fresh)
         dm.prepare_data()
         dm.setup()
         assert dm.resolve_dir() == next(fresh.glob("ngsim/v*"))  # both boxes read the same directory
@@ -412,7 +412,7 @@ def test_ngsim_checkpoint_keeps_the_context_range_in_feet(
         by_box[box] = [round(v, 4) for v in values["rmse"]]
     assert [round(v, 4) for v in got["rmse"].values()] == [by_box[feet][i] for i in (4, 9, 14, 19, 24)]
     assert by_box[90.0] != by_box[180.0]  # the boxes give the model different context
-    from ust_bench.results import read_records
+    from ust_bench.bench.records import read_records
 
     assert read_records("ngsim")[-1]["model"] == ("UST" if feet == 90.0 else "UST-180")  # the paper's row names
 
@@ -421,7 +421,7 @@ def test_argoverse_centerline_train_predict_score_and_plot(tmp_path: Path) -> No
     """Synthetic Argoverse with its lane map: the centerline decoder end to end through the CLI."""
     import numpy as np
 
-    from ust_bench.data.synthetic_argoverse import write_argoverse
+    from ust_bench.datasets.argoverse.synthetic import write_argoverse
 
     csv_dir, map_dir = write_argoverse(tmp_path / "av", n_sequences=30, seed=3)
     run = tmp_path / "run"
@@ -462,8 +462,8 @@ def test_ngsim_predict_refused_and_plot_picks_a_vehicle(data: dict[str, Path], t
         )
     )  # fmt: skip
     ckpt = Path(result.stdout.strip().splitlines()[-1])
-    dm = DATAMODULES["ngsim"](raw=data["ngsim"])
-    meta = runner.prediction_dataset(dm, data["ngsim"]).meta
+    dm = PointSetDataModule(DATASETS["ngsim"], raw=data["ngsim"])
+    meta = dm.prediction_dataset(data["ngsim"]).meta
     track, frame = meta["track_id"][7].as_py(), meta["frame"][7].as_py()
     png = tmp_path / "fig.png"
     args = ["plot", "ngsim", "--checkpoint", ckpt, "--raw", data["ngsim"], "--sequence", "us101-0750-0805"]

@@ -14,12 +14,13 @@ import torch
 
 from conftest import write_scene
 from ust_bench.data.batch import Batch
-from ust_bench.data.datamodule import DATAMODULES, ApolloScapeDataModule
+from ust_bench.data.datamodule import PointSetDataModule
 from ust_bench.data.dataset import ContiguousShardSampler, EpochSampler, PointSetDataset, rotation_angles
 from ust_bench.data.schema import F_HAS_VEL, F_IS_TARGET, F_T, F_TYPE, F_VX, F_VY, F_X, F_Y, NUM_POINT_FIELDS
 from ust_bench.data.shards import MANIFEST, SplitArrays, read_split
-from ust_bench.data.spec import APOLLOSCAPE
 from ust_bench.data.windows import WindowParams
+from ust_bench.datasets import DATASETS
+from ust_bench.datasets.apolloscape.spec import APOLLOSCAPE
 
 
 @pytest.fixture
@@ -32,15 +33,17 @@ def raw_dir(tmp_path: Path) -> Path:
 
 
 @pytest.fixture
-def prepared(raw_dir: Path, tmp_path: Path) -> ApolloScapeDataModule:
-    dm = ApolloScapeDataModule(raw=raw_dir, cache_root=tmp_path / "cache", params=WindowParams(min_future=0))
+def prepared(raw_dir: Path, tmp_path: Path) -> PointSetDataModule:
+    dm = PointSetDataModule(
+        DATASETS["apolloscape"], raw=raw_dir, cache_root=tmp_path / "cache", params=WindowParams(min_future=0)
+    )
     dm.prepare_data()
     dm.setup("fit")
     return dm
 
 
 @pytest.fixture
-def split(prepared: ApolloScapeDataModule) -> SplitArrays:
+def split(prepared: PointSetDataModule) -> SplitArrays:
     return read_split(prepared.resolve_dir() / "train")
 
 
@@ -144,7 +147,7 @@ def test_contiguous_shard_sampler_covers_every_index_once(n: int, replicas: int)
     assert max(lengths) - min(lengths) <= 1
 
 
-def test_datamodule_prepare_setup_and_loaders(prepared: ApolloScapeDataModule) -> None:
+def test_datamodule_prepare_setup_and_loaders(prepared: PointSetDataModule) -> None:
     dm = prepared
     m = dm.manifest
     assert m is not None and (dm.resolve_dir() / MANIFEST).is_file()
@@ -165,7 +168,7 @@ def test_datamodule_prepare_setup_and_loaders(prepared: ApolloScapeDataModule) -
     assert next(iter(dm.test_dataloader())).batch_size > 0  # no test split: falls back to val
 
 
-def test_datamodule_all_split_and_prepared_dir(prepared: ApolloScapeDataModule, tmp_path: Path) -> None:
+def test_datamodule_all_split_and_prepared_dir(prepared: PointSetDataModule, tmp_path: Path) -> None:
     train, val = prepared.dataset("train"), prepared.dataset("val")
     both = prepared.dataset("all")
     assert len(both) == len(train) + len(val)
@@ -174,25 +177,25 @@ def test_datamodule_all_split_and_prepared_dir(prepared: ApolloScapeDataModule, 
     np.testing.assert_array_equal(got.points.numpy(), val.__getitems__([j]).points.numpy())
     with pytest.raises(KeyError, match="test"):
         prepared.dataset("test")
-    again = ApolloScapeDataModule(data_dir=prepared.resolve_dir())
+    again = PointSetDataModule(DATASETS["apolloscape"], data_dir=prepared.resolve_dir())
     again.prepare_data()  # a prepared directory needs no conversion
     again.setup()
     assert len(again.dataset("val")) == len(val)
 
 
 def test_datamodule_setup_before_prepare_fails(raw_dir: Path, tmp_path: Path) -> None:
-    dm = ApolloScapeDataModule(raw=raw_dir, cache_root=tmp_path / "empty")
+    dm = PointSetDataModule(DATASETS["apolloscape"], raw=raw_dir, cache_root=tmp_path / "empty")
     with pytest.raises(FileNotFoundError, match="prepare"):
         dm.setup()
     with pytest.raises(ValueError):
-        ApolloScapeDataModule()
+        PointSetDataModule(DATASETS["apolloscape"])
 
 
 def test_datamodule_uses_the_isolated_cache_by_default(raw_dir: Path, isolated_home: Path) -> None:
-    dm = ApolloScapeDataModule(raw=raw_dir, augment_rotation=True)
+    dm = PointSetDataModule(DATASETS["apolloscape"], raw=raw_dir, augment_rotation=True)
     dm.prepare_data()
     dm.setup()
     assert dm.resolve_dir().is_relative_to(isolated_home)
     assert dm.dataset("train").augment_rotation and not dm.dataset("val").augment_rotation
     assert dm.params == WindowParams(context_range=APOLLOSCAPE.context_range)
-    assert DATAMODULES["apolloscape"] is ApolloScapeDataModule
+    assert dm.entry is DATASETS["apolloscape"] and dm.spec is APOLLOSCAPE

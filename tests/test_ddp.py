@@ -20,10 +20,11 @@ import pytest
 import torch
 from torch.utils.data import DataLoader, DistributedSampler
 
-from ust_bench import runner
-from ust_bench.data.datamodule import DATAMODULES, PointSetDataModule
+from ust_bench.bench import runner
+from ust_bench.data.datamodule import PointSetDataModule
 from ust_bench.data.dataset import ContiguousShardSampler, identity_collate
-from ust_bench.data.synthetic import write_apolloscape
+from ust_bench.datasets import DATASETS
+from ust_bench.datasets.apolloscape.synthetic import write_apolloscape
 from ust_bench.models.forecaster import Forecaster
 
 WORLD = 2
@@ -31,7 +32,7 @@ SMALL: dict[str, Any] = {"width": 32, "hidden": 32}
 
 
 def datamodule(raw: Path, cache: Path) -> PointSetDataModule:
-    dm = DATAMODULES["apolloscape"](raw=raw, cache_root=cache, batch_size=64)
+    dm = PointSetDataModule(DATASETS["apolloscape"], raw=raw, cache_root=cache, batch_size=64)
     dm.prepare_data()
     dm.setup()
     return dm

@@ -116,7 +116,7 @@ def test_lstm_decoder_displacements_start_at_last_observed_position() -> None:
     torch.nn.init.zeros_(dec.trunk.head.bias)
     batch = make_batch([3, 3], seed=8)
     batch.hist_mask[1, -1] = False  # last observation one step earlier
-    traj = dec(torch.randn(2, 8), batch).traj  # [B, 1, Tf, 2]
+    traj = dec.decode(torch.randn(2, 8), batch).traj  # [B, 1, Tf, 2]
     torch.testing.assert_close(traj[0, 0], batch.hist[0, -1].expand(TF, 2))
     torch.testing.assert_close(traj[1, 0], batch.hist[1, -2].expand(TF, 2))
 
@@ -129,7 +129,7 @@ def test_variety_samples_differ_and_are_reproducible_with_a_generator() -> None:
     assert a.shape[1] == 6 and not torch.allclose(a[:, 0], a[:, 1])  # noise is sampled at eval too
     assert not torch.allclose(model(batch).traj, a)  # a different draw without the generator
     quiet = VarietyDecoder(128, TH, TF, num_modes=3, noise_scale=0.0)
-    traj = quiet(torch.randn(2, 128), batch).traj  # [B, 3, Tf, 2]
+    traj = quiet.decode(torch.randn(2, 128), batch).traj  # [B, 3, Tf, 2]
     torch.testing.assert_close(traj[:, 0], traj[:, 2])  # zero noise: all samples equal
 
 

@@ -10,11 +10,11 @@ import pytest
 import torch
 
 from conftest import random_batch
-from ust_bench.data.apolloscape import read_train_file
 from ust_bench.data.batch import Batch
 from ust_bench.data.schema import F_HAS_VEL, F_IS_TARGET, F_TYPE, F_VX, F_VY
-from ust_bench.data.spec import APOLLOSCAPE
 from ust_bench.data.windows import WindowParams, window_recording
+from ust_bench.datasets.apolloscape.reader import read_train_file
+from ust_bench.datasets.apolloscape.spec import APOLLOSCAPE
 from ust_bench.models.encoder import FEATURE_GROUPS, USTEncoder, parse_features
 from ust_bench.models.layers import masked_batch_norm, masked_max, pad_points, segment_lengths, segment_max
 

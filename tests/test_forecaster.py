@@ -1,7 +1,7 @@
 """The Forecaster LightningModule and ``runner.train`` end to end (issue 3, "Training"; paper section IV-B).
 
 - one ``Trainer(fast_dev_run=True, accelerator="cpu")`` fit per dataset x decoder pair, parametrised over the
-  ``DATAMODULES`` and ``DECODERS`` registries (a new entry is covered with no new test code, and a dataset with no
+  ``DATASETS`` and ``DECODERS`` registries (a new entry is covered with no new test code, and a dataset with no
   fixture data here fails loudly);
 - ``save_hyperparameters``: ``Forecaster.load_from_checkpoint(path)`` alone rebuilds a model that predicts exactly
   what the trained one does;
@@ -28,12 +28,13 @@ import pytest
 import torch
 
 from conftest import require_data
-from ust_bench import runner
+from ust_bench.bench import runner
 from ust_bench.data.batch import Batch
-from ust_bench.data.datamodule import DATAMODULES, PointSetDataModule
+from ust_bench.data.datamodule import PointSetDataModule
 from ust_bench.data.spec import METRIC_CLASSES, NUM_AGENT_TYPES, AgentType
-from ust_bench.data.synthetic import write_apolloscape
-from ust_bench.data.synthetic_highway import write_ngsim
+from ust_bench.datasets import DATASETS
+from ust_bench.datasets.apolloscape.synthetic import write_apolloscape
+from ust_bench.datasets.ngsim.synthetic import write_ngsim
 from ust_bench.losses import masked_l2
 from ust_bench.models.decoders import DECODERS
 from ust_bench.models.forecaster import Forecaster, parse_type_weights
@@ -43,14 +44,14 @@ SMALL: dict[str, Any] = {"width": 32, "hidden": 32}
 #: Argoverse 1 sample files used (the lowest ids; ``_av_split_files`` puts index 2 of 6 in val).
 AV1_FILES = 6
 
-#: Dataset cases: every ``DATAMODULES`` key, plus Argoverse 1 with a lane map (the map decoders' input).
-CASES: list[str] = [*sorted(DATAMODULES), "argoverse+map"]
+#: Dataset cases: every ``DATASETS`` key, plus Argoverse 1 with a lane map (the map decoders' input).
+CASES: list[str] = [*sorted(DATASETS), "argoverse+map"]
 
 
 @pytest.fixture(scope="module")
 def raw_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Synthetic raw data of every generated case, written once per module."""
-    from ust_bench.data.synthetic_argoverse import write_argoverse
+    from ust_bench.datasets.argoverse.synthetic import write_argoverse
 
     root = tmp_path_factory.mktemp("raw")
     write_apolloscape(root / "apolloscape", n_files=5, frames_per_file=40, seed=0)
@@ -69,19 +70,19 @@ def make_dm(case: str, raw_root: Path, cache_root: Path, **kw: Any) -> PointSetD
     """A prepared and set-up datamodule of one case (real data comes from ``require_data``)."""
     kw = {"batch_size": 16, "cache_root": cache_root} | kw
     if case == "apolloscape":
-        dm = DATAMODULES[case](raw=raw_root / "apolloscape", **kw)
+        dm = PointSetDataModule(DATASETS[case], raw=raw_root / "apolloscape", **kw)
     elif case == "ngsim":
-        dm = DATAMODULES[case](raw=raw_root / "ngsim", **kw)
+        dm = PointSetDataModule(DATASETS[case], raw=raw_root / "ngsim", **kw)
     elif case == "argoverse":
         files = sorted(require_data("argoverse1", "forecasting_sample").glob("*.csv"), key=lambda p: int(p.stem))
-        dm = DATAMODULES[case](raw=files[:AV1_FILES], **kw)
+        dm = PointSetDataModule(DATASETS[case], raw=files[:AV1_FILES], **kw)
     elif case == "argoverse+map":
         base = raw_root / "argoverse_syn"
-        dm = DATAMODULES["argoverse"](raw=base / "data", map_dir=base / "map_files", **kw)
+        dm = PointSetDataModule(DATASETS["argoverse"], raw=base / "data", map_dir=base / "map_files", **kw)
     elif case == "argoverse2":
-        dm = DATAMODULES[case](raw=require_data("argoverse2", "forecasting_scenarios"), **kw)
+        dm = PointSetDataModule(DATASETS[case], raw=require_data("argoverse2", "forecasting_scenarios"), **kw)
     else:
-        pytest.fail(f"dataset {case!r} is registered in DATAMODULES but has no test data in {__file__}; add a case")
+        pytest.fail(f"dataset {case!r} is registered in DATASETS but has no test data in {__file__}; add a case")
     dm.prepare_data()
     dm.setup()
     return dm
@@ -121,7 +122,7 @@ def predict(model: Forecaster, batch: Batch, seed: int = 0) -> tuple[torch.Tenso
 
 
 def test_every_registered_dataset_has_a_case() -> None:
-    assert set(DATAMODULES) <= set(CASES)
+    assert set(DATASETS) <= set(CASES)
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -228,7 +229,7 @@ def test_type_weights_scale_the_loss(raw_root: Path, cache_root: Path) -> None:
 def test_cli_wsade_type_weights_follow_the_leaderboard_weights(raw_root: Path, cache_root: Path) -> None:
     """``train --type-weights wsade``: the total weight of each metric class is proportional to its leaderboard
     weight (0.20 / 0.58 / 0.22), type OTHER gets 0, and the mean weight over training samples is 1."""
-    from ust_bench.cli import type_weights_arg
+    from ust_bench.bench.runner import class_weights as type_weights_arg
 
     dm = make_dm("apolloscape", raw_root, cache_root)
     per_type = dm.manifest["splits"]["train"]["per_type"]

@@ -9,8 +9,7 @@ import numpy as np
 import pytest
 
 from conftest import require_path as _require
-from ust_bench.data.argoverse import read_av2_scenario
-from ust_bench.data.maps import (
+from ust_bench.datasets.argoverse.maps import (
     LaneMap,
     LaneSegment,
     av1_vector_map_name,
@@ -21,6 +20,7 @@ from ust_bench.data.maps import (
     read_lane_map,
     write_av1_vector_map,
 )
+from ust_bench.datasets.argoverse.reader import read_av2_scenario
 from ust_bench.errors import InputError
 from ust_bench.geometry import polyline_length, to_frenet
 from ust_bench.paths import real_data_root

@@ -11,7 +11,7 @@ import torch
 from torchmetrics import MetricCollection
 
 from ust_bench import metrics as M
-from ust_bench.scoring import score_apolloscape, write_apolloscape_result, write_considered
+from ust_bench.datasets.apolloscape.leaderboard import score_apolloscape, write_apolloscape_result, write_considered
 
 CLASS_OF = {1: "vehicle", 2: "vehicle", 3: "pedestrian", 4: "bicycle"}
 WEIGHTS = {"vehicle": 0.2, "pedestrian": 0.58, "bicycle": 0.22}
@@ -322,7 +322,6 @@ def test_rmse_matches_reference(with_prob: bool) -> None:
     metric.update(pred[10:], target[10:], mask[10:], agent_type[10:], None if prob is None else prob[10:])
     np.testing.assert_allclose(metric.compute().numpy(), want, rtol=1e-12)
     np.testing.assert_allclose(M.rmse_per_step(pred, target, mask, agent_type, prob).numpy(), want, rtol=1e-12)
-    np.testing.assert_allclose(M.rmse_at(metric.compute()).numpy(), want[[4, 9, 14, 19, 24]], rtol=1e-12)
 
 
 def test_rmse_one_foot_off_is_0_3048_m() -> None:
@@ -336,7 +335,6 @@ def test_rmse_one_foot_off_is_0_3048_m() -> None:
     metric = M.RMSEPerStep(fut_steps=tf)
     metric.update(pred, target, mask, torch.ones(b, dtype=torch.long))
     np.testing.assert_allclose(metric.compute().numpy(), np.full(tf, FOOT), rtol=1e-12)
-    np.testing.assert_allclose(M.rmse_at(metric.compute()).numpy(), np.full(5, FOOT), rtol=1e-12)
 
 
 def test_rmse_scores_the_most_likely_mode_not_the_best() -> None:
@@ -345,15 +343,6 @@ def test_rmse_scores_the_most_likely_mode_not_the_best() -> None:
     mask = torch.ones(1, 2, dtype=torch.bool)
     got = M.rmse_per_step(pred, target, mask, prob=torch.tensor([[0.2, 0.8]]))
     np.testing.assert_allclose(got.numpy(), [math.sqrt(18)] * 2)
-
-
-def test_rmse_at_validates_steps() -> None:
-    with pytest.raises(ValueError, match="1-based"):
-        M.rmse_at(torch.zeros(25), steps=(0, 5))
-    with pytest.raises(ValueError, match="1-based"):
-        M.rmse_at(torch.zeros(10), steps=(5, 11))
-    with pytest.raises(ValueError, match=r"\[Tf\]"):
-        M.rmse_at(torch.zeros(2, 3))
 
 
 # ---------------------------------------------------------------------------------------------------------------

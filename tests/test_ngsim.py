@@ -11,14 +11,16 @@ import pytest
 import torch
 
 from conftest import require_data
-from ust_bench.data.lane_shards import LaneSampleDataset, prepare_lane_shards, read_lane_split
-from ust_bench.data.ngsim import (
+from ust_bench.data.schema import F_HAS_VEL, F_IS_TARGET, F_T, F_TYPE, F_VX, F_VY, F_X, F_Y
+from ust_bench.data.windows import SampleArrays, WindowParams, window_recording
+from ust_bench.datasets.ngsim.highway import UST180_CONTEXT, UST_CONTEXT, HighwayWindowParams, window_highway_recording
+from ust_bench.datasets.ngsim.reader import (
     COLUMNS,
     FEET_TO_M,
     OFFICIAL_NAMES,
     PROTOCOL_FILES,
     SPLITS,
-    LaneRecording,
+    HighwayRecording,
     NgsimTable,
     dataset_ids,
     iter_recordings,
@@ -26,11 +28,9 @@ from ust_bench.data.ngsim import (
     read_table,
     split_bounds,
 )
-from ust_bench.data.schema import F_HAS_VEL, F_IS_TARGET, F_T, F_TYPE, F_VX, F_VY, F_X, F_Y
-from ust_bench.data.spec import NGSIM
-from ust_bench.data.synthetic_highway import convert_derived_i80, simulate, write_ngsim, write_raw
-from ust_bench.data.windows import SampleArrays, WindowParams, window_recording
-from ust_bench.data.windows_lane import UST180_CONTEXT, UST_CONTEXT, LaneWindowParams, window_lane_recording
+from ust_bench.datasets.ngsim.spec import NGSIM
+from ust_bench.datasets.ngsim.store import HighwaySampleDataset, prepare_highway, read_highway_split
+from ust_bench.datasets.ngsim.synthetic import convert_derived_i80, simulate, write_ngsim, write_raw
 from ust_bench.errors import InputError
 
 
@@ -61,11 +61,11 @@ def _concat(sa: SampleArrays) -> dict[str, np.ndarray]:
     return {n: np.concatenate(getattr(sa, n)) if getattr(sa, n) else np.zeros(0) for n in names}
 
 
-def _window_all(recs: list[LaneRecording], params: LaneWindowParams = UST_CONTEXT) -> dict[str, np.ndarray]:
+def _window_all(recs: list[HighwayRecording], params: HighwayWindowParams = UST_CONTEXT) -> dict[str, np.ndarray]:
     """Window every recording; returns concatenated columns sorted by (track, frame), plus per-sample points."""
     out = SampleArrays()
     for r in recs:
-        out.extend(window_lane_recording(r, params=params))
+        out.extend(window_highway_recording(r, params=params))
     cols = _concat(out)
     off = np.concatenate([[0], np.cumsum(cols["num_points"])])
     pts = [cols["points"][off[i] : off[i + 1]] for i in range(len(cols["num_points"]))]
@@ -319,7 +319,7 @@ def _reference_context(t: NgsimTable, i_rows: np.ndarray, rng_m: float) -> list[
 
 
 @pytest.mark.parametrize("params", [UST_CONTEXT, UST180_CONTEXT], ids=["ust90", "ust180"])
-def test_context_matches_brute_force(small_highway: Path, params: LaneWindowParams) -> None:
+def test_context_matches_brute_force(small_highway: Path, params: HighwayWindowParams) -> None:
     t = read_table(small_highway)
     res = _window_all(list(iter_recordings(t, chunk_frames=61)), params)
     row_of = {(int(v), int(f)): r for r, (v, f) in enumerate(zip(t.vehicle, t.frame, strict=True))}
@@ -361,8 +361,8 @@ def test_chunking_and_row_subsets_do_not_change_samples(small_highway: Path) -> 
     assert all(np.array_equal(p, q) for p, q in zip(a["points"], b["points"], strict=True))
     rec = next(iter_recordings(t, chunk_frames=100000))
     rows = np.flatnonzero(rec.sample)[::7]
-    whole = _concat(window_lane_recording(rec))
-    part = _concat(window_lane_recording(rec, rows=rows, params=LaneWindowParams(batch_size=5)))
+    whole = _concat(window_highway_recording(rec))
+    part = _concat(window_highway_recording(rec, rows=rows, params=HighwayWindowParams(batch_size=5)))
     sel = np.isin(np.flatnonzero(rec.sample), rows)
     assert np.array_equal(whole["frame"][sel], part["frame"]) and np.array_equal(whole["fut"][sel], part["fut"])
 
@@ -371,7 +371,7 @@ def test_target_history_matches_generic_windowing(tmp_path: Path) -> None:
     """Without frame holes, the target's own points equal those of the generic windows.py on the same rows."""
     path = write_ngsim(tmp_path, n_vehicles=60, duration_s=40.0, seed=5)
     rec = next(r for r in read_ngsim(path, chunk_frames=100000) if r.split == "train")
-    mine = _concat(window_lane_recording(rec))
+    mine = _concat(window_highway_recording(rec))
     gen = window_recording(rec, NGSIM, WindowParams(context_range=0.0))
     g = _concat(gen)
     key_g = {(int(v), int(s)): i for i, (v, s) in enumerate(zip(g["track_id"], g["frame"], strict=True))}
@@ -448,15 +448,17 @@ def test_empty_field_is_a_column_count_error(tmp_path: Path) -> None:
     _expect_error(p, 2, "Time_Headway", "found 17")
 
 
-def _lazy(directory: Path, split: str | list[str], params: LaneWindowParams, **kw: object) -> LaneSampleDataset:
+def _lazy(directory: Path, split: str | list[str], params: HighwayWindowParams, **kw: object) -> HighwaySampleDataset:
     names = [split] if isinstance(split, str) else split
-    return LaneSampleDataset([read_lane_split(directory, s) for s in names], params, **kw)
+    return HighwaySampleDataset([read_highway_split(directory, s) for s in names], params, **kw)
 
 
 @pytest.mark.parametrize("params", [UST_CONTEXT, UST180_CONTEXT], ids=["ust90", "ust180"])
-def test_lazy_batches_equal_windowing_everything(small_highway: Path, tmp_path: Path, params: LaneWindowParams) -> None:
+def test_lazy_batches_equal_windowing_everything(
+    small_highway: Path, tmp_path: Path, params: HighwayWindowParams
+) -> None:
     """Per-batch windowing from the prepared rows gives exactly the samples of windowing whole recordings."""
-    directory, manifest, _ = prepare_lane_shards([small_highway], read_table, tmp_path, params)
+    directory, manifest, _ = prepare_highway([small_highway], read_table, tmp_path, params)
     want = _window_all(list(iter_recordings(read_table(small_highway), splits=["train"], chunk_frames=47)), params)
     key = {(int(v), int(f)): i for i, (v, f) in enumerate(zip(want["track_id"], want["frame"], strict=True))}
     ds = _lazy(directory, "train", params)
@@ -477,15 +479,15 @@ def test_lazy_batches_equal_windowing_everything(small_highway: Path, tmp_path: 
 
 def test_prepared_directory_is_shared_counted_once_and_reused(small_highway: Path, tmp_path: Path) -> None:
     table = read_table(small_highway)
-    d90, m90, reused = prepare_lane_shards([small_highway], read_table, tmp_path, UST_CONTEXT)
-    d180, _, reused180 = prepare_lane_shards([small_highway], read_table, tmp_path, UST180_CONTEXT)
+    d90, m90, reused = prepare_highway([small_highway], read_table, tmp_path, UST_CONTEXT)
+    d180, _, reused180 = prepare_highway([small_highway], read_table, tmp_path, UST180_CONTEXT)
     assert not reused and reused180 and d90 == d180  # the context box is applied per batch, not stored
     assert m90["totals"]["rows"] == len(table) == sum(m90["splits"][s]["rows"] for s in SPLITS)  # no overlap
     for code, s in enumerate(SPLITS):
         st = m90["splits"][s]
         assert st["samples"] == int(table.sample[table.split == code].sum()) == sum(st["per_type"].values())
         assert {r["parity"] for r in st["recordings"]} == {0, 1}
-    other = prepare_lane_shards([small_highway], read_table, tmp_path, LaneWindowParams(min_future=25))[0]
+    other = prepare_highway([small_highway], read_table, tmp_path, HighwayWindowParams(min_future=25))[0]
     assert other != d90  # min_future does change which samples are stored
     assert _lazy(other, "test", UST_CONTEXT).__getitems__(np.arange(5)).fut_mask.all()
     every = _lazy(d90, list(SPLITS), UST_CONTEXT)
@@ -499,13 +501,13 @@ def test_prepare_error_leaves_nothing_behind(small_highway: Path, tmp_path: Path
     bad.write_text("1 2 3\n")
     cache = tmp_path / "cache"
     with pytest.raises(InputError) as err:
-        prepare_lane_shards([small_highway, bad], read_table, cache, UST_CONTEXT)
+        prepare_highway([small_highway, bad], read_table, cache, UST_CONTEXT)
     assert err.value.path == bad and err.value.line == 1
     assert not cache.exists() or not any(cache.rglob("*"))
 
 
 def test_lazy_rotation_is_a_rigid_scene_rotation(small_highway: Path, tmp_path: Path) -> None:
-    directory, _, _ = prepare_lane_shards([small_highway], read_table, tmp_path, UST_CONTEXT)
+    directory, _, _ = prepare_highway([small_highway], read_table, tmp_path, UST_CONTEXT)
     plain = _lazy(directory, "val", UST_CONTEXT)
     rot = _lazy(directory, "val", UST_CONTEXT, augment_rotation=True, seed=3)
     idx = np.arange(0, len(plain), 5)

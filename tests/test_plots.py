@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from matplotlib.image import imread
 
-from ust_bench.plots import plot_scene
+from ust_bench.bench.plots import plot_scene
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 

@@ -1,4 +1,4 @@
-"""Tests of ``ust_bench.scoring``: the ApolloScape leaderboard scorer (official ``evaluation.py`` semantics)."""
+"""The ApolloScape leaderboard scorer (datasets/apolloscape/leaderboard.py), official ``evaluation.py`` semantics."""
 
 from __future__ import annotations
 
@@ -11,8 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ust_bench.errors import InputError
-from ust_bench.scoring import (
+from ust_bench.datasets.apolloscape.leaderboard import (
     MISS_ERROR,
     read_apolloscape_rows,
     read_considered,
@@ -20,6 +19,7 @@ from ust_bench.scoring import (
     write_apolloscape_result,
     write_considered,
 )
+from ust_bench.errors import InputError
 
 # Outputs of the official evaluation.py (Python 3, with its one-line ``list(map(...))`` fix) on its own
 # example files; issue 2 requires these pinned.

@@ -11,16 +11,16 @@ import pytest
 import torch
 
 from conftest import require_path as _require
-from ust_bench.errors import InputError
-from ust_bench.metrics import MinADE, MinFDE, MissRate
-from ust_bench.paths import real_data_root
-from ust_bench.scoring_argoverse import (
+from ust_bench.datasets.argoverse.leaderboard import (
     load_argoverse_predictions,
     read_argoverse_ground_truth,
     score_argoverse,
     select_modes,
     write_argoverse_predictions,
 )
+from ust_bench.errors import InputError
+from ust_bench.metrics import MinADE, MinFDE, MissRate
+from ust_bench.paths import real_data_root
 
 DATA = real_data_root()
 AV1_DIR = DATA / "argoverse1" / "forecasting_sample"

@@ -17,7 +17,6 @@ import pyarrow.parquet as pq
 import pytest
 
 from conftest import write_scene
-from ust_bench.data import apolloscape
 from ust_bench.data.schema import NUM_POINT_FIELDS, POINT_FIELDS, SCHEMA_VERSION, sample_schema
 from ust_bench.data.shards import (
     MANIFEST,
@@ -29,8 +28,10 @@ from ust_bench.data.shards import (
     read_split,
     to_table,
 )
-from ust_bench.data.spec import APOLLOSCAPE, AgentType
+from ust_bench.data.spec import AgentType
 from ust_bench.data.windows import Recording, SampleArrays, WindowParams, window_recording
+from ust_bench.datasets.apolloscape import reader as apolloscape
+from ust_bench.datasets.apolloscape.spec import APOLLOSCAPE
 
 
 @pytest.fixture

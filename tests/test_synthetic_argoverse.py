@@ -10,17 +10,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ust_bench.data.argoverse import read_av1_csv
-from ust_bench.data.datamodule import DATAMODULES
-from ust_bench.data.maps import (
+from ust_bench.data.datamodule import PointSetDataModule
+from ust_bench.datasets import DATASETS
+from ust_bench.datasets.argoverse.maps import (
     LaneMap,
     av1_vector_map_name,
     candidate_centerlines,
     read_av1_vector_map,
     read_av2_map,
 )
-from ust_bench.data.spec import ARGOVERSE1
-from ust_bench.data.synthetic_argoverse import (
+from ust_bench.datasets.argoverse.reader import read_av1_csv
+from ust_bench.datasets.argoverse.spec import ARGOVERSE1
+from ust_bench.datasets.argoverse.synthetic import (
     AV_TRACK_ID,
     CSV_HEADER,
     SEQ_STEPS,
@@ -223,7 +224,9 @@ def test_both_branches_of_the_forks_are_taken(generated: tuple[Path, Path], lane
 
 def test_datamodule_prepares_lanes(tmp_path: Path) -> None:
     csv_dir, map_dir = write_argoverse(tmp_path / "raw", n_sequences=30, seed=2)
-    dm = DATAMODULES["argoverse"](raw=csv_dir, map_dir=map_dir, cache_root=tmp_path / "cache", batch_size=8)
+    dm = PointSetDataModule(
+        DATASETS["argoverse"], raw=csv_dir, map_dir=map_dir, cache_root=tmp_path / "cache", batch_size=8
+    )
     dm.prepare_data()
     dm.setup()
     assert dm.manifest["splits"]["train"]["samples"] + dm.manifest["splits"]["val"]["samples"] == 30

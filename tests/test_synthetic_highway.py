@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ust_bench.data.ngsim import COLUMNS, FRAME_DT
-from ust_bench.data.synthetic_highway import EPOCH_MS, HighwayConfig, simulate, write_ngsim
+from ust_bench.datasets.ngsim.reader import COLUMNS, FRAME_DT
+from ust_bench.datasets.ngsim.synthetic import EPOCH_MS, HighwayConfig, simulate, write_ngsim
 
 
 @pytest.fixture(scope="module")

@@ -16,12 +16,13 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
-from ust_bench.data import apolloscape
 from ust_bench.data.dataset import PointSetDataset
 from ust_bench.data.schema import F_HAS_VEL, F_IS_TARGET, F_T, F_TYPE, F_VX, F_VY, F_X, F_Y, NUM_POINT_FIELDS
 from ust_bench.data.shards import to_table
-from ust_bench.data.spec import APOLLOSCAPE, AgentType, DatasetSpec
+from ust_bench.data.spec import AgentType, DatasetSpec
 from ust_bench.data.windows import Recording, SampleArrays, WindowParams, window_recording
+from ust_bench.datasets.apolloscape import reader as apolloscape
+from ust_bench.datasets.apolloscape.spec import APOLLOSCAPE
 
 #: A toy dataset: 3 observed steps, 2 future steps, 0.5 s apart; types 1 and 3 are targets, 5 is context only.
 TOY = DatasetSpec(

@@ -44,3 +44,17 @@ def first_duplicate(key: np.ndarray) -> tuple[int, int] | None:
     if not len(dup):
         return None
     return int(order[dup[0]]), int(order[dup[0] + 1])
+
+
+class SkipRecording(Exception):  # noqa: N818 - a control-flow signal, not an error
+    """A well-formed raw file or recording that yields no sample; the converter counts it in its manifest.
+
+    Args:
+        reason: short machine-friendly reason, e.g. ``"no AGENT track"`` (the manifest's key).
+        path: the raw file, when known.
+    """
+
+    def __init__(self, reason: str, path: str | Path | None = None) -> None:
+        self.reason = reason
+        self.path = Path(path) if path is not None else None
+        super().__init__(reason if path is None else f"{self.path}: skipped: {reason}")

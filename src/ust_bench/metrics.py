@@ -33,7 +33,7 @@ live in one ``MetricCollection`` (see ``build_metrics``).
 from __future__ import annotations
 
 import inspect
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable
 from functools import partial
 from typing import Any, Final
 
@@ -41,6 +41,7 @@ import torch
 from torch import Tensor
 from torchmetrics import Metric, MetricCollection
 
+from ust_bench import registry
 from ust_bench.data.spec import METRIC_CLASSES, NUM_AGENT_TYPES
 
 __all__ = [
@@ -51,7 +52,6 @@ __all__ = [
     "MinADE",
     "MinFDE",
     "MissRate",
-    "NGSIM_REPORT_STEPS",
     "RMSEPerStep",
     "WeightedADE",
     "WeightedFDE",
@@ -63,7 +63,6 @@ __all__ = [
     "miss_rate",
     "per_class_ade",
     "per_class_fde",
-    "rmse_at",
     "rmse_per_step",
     "weighted_ade",
     "weighted_fde",
@@ -76,8 +75,6 @@ CLASS_WEIGHTS: Final[tuple[float, ...]] = tuple(w for _, w in METRIC_CLASSES.val
 #: argoverse-api's leaderboard setting: K = 6 modes, miss if minFDE > 2.0 m.
 DEFAULT_K: Final[int] = 6
 DEFAULT_MISS_THRESHOLD: Final[float] = 2.0
-#: conv-social-pooling reports 1..5 s; at 5 Hz those are the 1-based output steps 5, 10, 15, 20, 25.
-NGSIM_REPORT_STEPS: Final[tuple[int, ...]] = (5, 10, 15, 20, 25)
 
 # Sums are kept in float64: a test set has millions of (object, step) errors.
 _SUM_DTYPE: Final = torch.float64
@@ -631,29 +628,10 @@ def rmse_per_step(
     return _rmse_compute(*_rmse_update(pred, target, mask, prob))
 
 
-def rmse_at(values: Tensor, steps: Sequence[int] = NGSIM_REPORT_STEPS) -> Tensor:
-    """Pick the reported steps from a per-step RMSE.
-
-    Args:
-        values: [Tf] per-step RMSE from ``RMSEPerStep.compute`` or ``rmse_per_step``.
-        steps: 1-based output steps; NGSIM's 1..5 s at 5 Hz are steps 5, 10, 15, 20, 25.
-
-    Returns:
-        [len(steps)] the values at those steps.
-    """
-    if values.dim() != 1:
-        raise ValueError(f"values must be [Tf], got {tuple(values.shape)}")
-    tf = values.shape[0]
-    bad = [s for s in steps if not 1 <= s <= tf]
-    if bad:
-        raise ValueError(f"steps are 1-based and must lie in [1, {tf}], got {bad}")
-    return values[torch.tensor([s - 1 for s in steps], dtype=torch.long, device=values.device)]
-
-
 class RMSEPerStep(Metric):
     """RMSE (m) per future step of the most likely mode, pooled over the whole set (conv-social-pooling).
 
-    ``compute()`` returns [Tf]; pick the reported horizons with ``rmse_at``.
+    ``compute()`` returns [Tf] (NGSIM's table reports the steps of whole seconds).
 
     Args:
         fut_steps: Tf, the number of predicted steps (``DatasetSpec.fut_steps``); fixes the state shapes.
@@ -695,7 +673,7 @@ class RMSEPerStep(Metric):
 # ---------------------------------------------------------------------------------------------------------------
 
 #: CLI name -> metric factory. Every metric takes the same ``update(pred, target, mask, agent_type, prob)``.
-METRICS: Final[dict[str, Callable[..., Metric]]] = {
+_FACTORIES: Final[dict[str, Callable[..., Metric]]] = {
     "ade": ADE,
     "fde": FDE,
     **{f"ade_{c}": partial(ADE, agent_class=c) for c in CLASS_NAMES},
@@ -707,6 +685,9 @@ METRICS: Final[dict[str, Callable[..., Metric]]] = {
     "miss_rate": MissRate,
     "rmse": RMSEPerStep,
 }
+#: Name -> factory, in the order (and with exactly the names) of :data:`ust_bench.registry.METRICS`, the names' one
+#: home; a name without a factory fails at import.
+METRICS: Final[dict[str, Callable[..., Metric]]] = {name: _FACTORIES[name] for name in registry.METRICS}
 
 
 def _named_params(factory: Callable[..., Metric]) -> set[str]:

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 from ust_bench.errors import InputError
 
@@ -35,3 +36,24 @@ def discover_files(raw: Any, pattern: str, what: str, *, recursive: bool = True)
     if not files:
         raise InputError(raw, None, None, f"no {what} files ({pattern}) in this directory")
     return files
+
+
+#: The file-level validation split of every dataset that has one: the sorted index i % VAL_EVERY == VAL_OFFSET.
+VAL_EVERY: Final[int] = 5
+VAL_OFFSET: Final[int] = 2
+
+
+def file_level_split(files: list[Path], key: Callable[[Path], Any] = lambda p: p.name) -> dict[str, list[Path]]:
+    """Deterministic file-level train/val split: sorted by ``key``, index i % 5 == 2 is validation (one in five).
+
+    Whole files go to one side, so windows of one recording never land on both. A single file goes to training.
+
+    Args:
+        files: the raw files (or archive members) to split.
+        key: the sort key (default: the file name).
+    """
+    ordered = sorted(files, key=key)
+    out: dict[str, list[Path]] = {"train": [], "val": []}
+    for i, p in enumerate(ordered):
+        out["val" if len(ordered) > 1 and i % VAL_EVERY == VAL_OFFSET else "train"].append(p)
+    return out

@@ -28,10 +28,11 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from ust_bench.data.lanes import LANE_TABLE_PREFIX, LaneArrays, read_lane_table
+from ust_bench.data.centerlines import LANE_TABLE_PREFIX, LaneArrays, read_lane_table
 from ust_bench.data.schema import NUM_POINT_FIELDS, SCHEMA_VERSION, sample_schema
 from ust_bench.data.spec import AgentType, DatasetSpec
 from ust_bench.data.windows import Recording, SampleArrays, WindowParams, window_recording
+from ust_bench.errors import SkipRecording
 
 ROW_GROUP: Final[int] = 2048  # samples per parquet row group: large enough to decode at >10M points/s
 ROWS_PER_FILE: Final[int] = 65536  # samples per part file; bounds the converter's memory
@@ -42,14 +43,6 @@ WRITE_OPTIONS: Final[dict[str, Any]] = {
     "use_dictionary": ["recording"],
     "compression": "lz4",
 }
-
-
-class SkipRecording(Exception):  # noqa: N818 - a control-flow signal, not an error
-    """Raised by a reader for a recording that cannot give a sample (counted in the manifest, not fatal)."""
-
-    def __init__(self, reason: str) -> None:
-        super().__init__(reason)
-        self.reason = reason
 
 
 def to_table(arrays: SampleArrays, spec: DatasetSpec, first_id: int = 0) -> pa.Table:
@@ -375,4 +368,27 @@ def read_split(directory: Path, spec: DatasetSpec | None = None) -> SplitArrays:
         heading=table.column("heading").to_numpy().astype(np.float32),
         meta=table.select(["sample_id", "recording", "track_id", "frame", "raw_type", "t0"]),
         lanes=lanes,
+    )
+
+
+def concat_splits(parts: list[SplitArrays]) -> SplitArrays:
+    """Concatenate decoded splits (for ``--split all``)."""
+    if len(parts) == 1:
+        return parts[0]
+    offsets = [parts[0].offsets]
+    base = parts[0].offsets[-1]
+    for p in parts[1:]:
+        offsets.append(p.offsets[1:] + base)
+        base += p.offsets[-1]
+    return SplitArrays(
+        points=np.concatenate([p.points for p in parts]),
+        offsets=np.concatenate(offsets),
+        hist=np.concatenate([p.hist for p in parts]),
+        hist_mask=np.concatenate([p.hist_mask for p in parts]),
+        fut=np.concatenate([p.fut for p in parts]),
+        fut_mask=np.concatenate([p.fut_mask for p in parts]),
+        agent_type=np.concatenate([p.agent_type for p in parts]),
+        origin=np.concatenate([p.origin for p in parts]),
+        heading=np.concatenate([p.heading for p in parts]),
+        meta=pa.concat_tables([p.meta for p in parts]),
     )

@@ -21,11 +21,11 @@ from typing import Final
 import torch
 from torch import nn
 
+from ust_bench import registry
 from ust_bench.data.batch import Batch
 from ust_bench.models.decoders.base import Prediction
 from ust_bench.models.decoders.lstm import LSTMDecoder
 from ust_bench.models.layers import history_sequence, last_observed_state
-from ust_bench.models.map_baselines import LSTMMap, NNMap
 
 
 class Baseline(nn.Module):
@@ -35,9 +35,6 @@ class Baseline(nn.Module):
         hist_steps: Th.
         fut_steps: Tf.
     """
-
-    #: Whether the baseline has parameters to train (then it also has ``loss(pred, batch, weight)``).
-    trainable: bool = False
 
     def __init__(self, hist_steps: int, fut_steps: int) -> None:
         super().__init__()
@@ -156,8 +153,6 @@ class HistoryLSTM(Baseline):
         squared: train on squared distances.
     """
 
-    trainable = True
-
     def __init__(
         self,
         hist_steps: int,
@@ -173,18 +168,15 @@ class HistoryLSTM(Baseline):
 
     def forward(self, batch: Batch) -> Prediction:
         _, (h, _) = self.encoder(history_sequence(batch.hist, batch.hist_mask))  # h: [layers, B, H]
-        return self.decoder(h[-1], batch)
+        return self.decoder.decode(h[-1], batch)
 
     def loss(self, pred: Prediction, batch: Batch, weight: torch.Tensor | None = None) -> torch.Tensor:
         return self.decoder.loss(pred, batch, weight)
 
 
+#: Name -> class, resolved from :data:`ust_bench.registry.BASELINES` (the names' one home).
 BASELINES: Final[dict[str, type[nn.Module]]] = {
-    "cv": ConstantVelocity,  # last two observed points; the default CV
-    "cv_kf": KalmanCV,  # the paper's Kalman reading, untuned noise
-    "lstm": HistoryLSTM,  # no social context
-    "nn_map": NNMap,  # weighted k-NN in the candidate centerlines' curvilinear frames (needs fit)
-    "lstm_map": LSTMMap,  # history-only LSTM in the curvilinear frames, one mode per candidate
+    name: registry.resolve(path) for name, (path, _) in registry.BASELINES.items()
 }
 
 

@@ -18,15 +18,17 @@ import lightning as L
 import numpy as np
 import torch
 
+from ust_bench import registry
 from ust_bench.data.batch import Batch
 from ust_bench.data.spec import NUM_AGENT_TYPES
 from ust_bench.metrics import build_metrics, metric_kwargs
 from ust_bench.models.baselines import BASELINES
+from ust_bench.models.decoders import DECODERS
 from ust_bench.models.decoders.base import Prediction
 from ust_bench.models.ust import build_ust
 
-#: Networks the module can train: UST itself, or a trainable baseline of ``BASELINES``.
-NETWORKS: tuple[str, ...] = ("ust", *(k for k, v in BASELINES.items() if v.trainable))
+#: Networks the module can train: UST itself, or a trainable baseline (one home: ``ust_bench.registry``).
+NETWORKS: tuple[str, ...] = registry.NETWORKS
 
 
 def parse_type_weights(spec: str) -> list[float]:
@@ -71,7 +73,8 @@ class Forecaster(L.LightningModule):
         primary_metric: the key whose validation value selects checkpoints.
         dataset: name of the dataset it was trained on (recorded for results).
         context_range: windowing range of the training data in its CLI unit (m; ft for NGSIM), recorded so
-            eval/predict window alike.
+            eval/predict window alike; None when not recorded (eval then takes the dataset's default). 0 is a
+            real value: the target's own points only (the context control).
         align_heading: whether the training data was heading-aligned, recorded likewise.
     """
 
@@ -102,14 +105,14 @@ class Forecaster(L.LightningModule):
         metrics: str = "ade,fde",
         primary_metric: str = "ade",
         dataset: str = "",
-        context_range: float = 0.0,
+        context_range: float | None = None,
         align_heading: bool = False,
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
         if network == "ust":
             dec_kw: dict[str, Any] = {"hidden": hidden, "dropout": dec_dropout, "output": dec_output}
-            if decoder != "lstm":
+            if decoder in DECODERS and DECODERS[decoder].stochastic:
                 dec_kw |= {"num_modes": num_modes, "noise_dim": noise_dim, "noise_scale": noise_scale}
             self.net = build_ust(
                 hist_steps,

@@ -63,9 +63,6 @@ class MapBaseline(nn.Module):
         num_modes: K, candidate frames used at inference.
     """
 
-    #: Whether the baseline has parameters to train (then it also has ``loss(pred, batch, weight)``).
-    trainable: bool = False
-
     def __init__(self, hist_steps: int, fut_steps: int, num_modes: int) -> None:
         super().__init__()
         if num_modes < 1:
@@ -229,8 +226,6 @@ class LSTMMap(MapBaseline):
         num_modes: K, candidates used at inference.
     """
 
-    trainable = True
-
     def __init__(
         self,
         hist_steps: int,
@@ -259,7 +254,7 @@ class LSTMMap(MapBaseline):
         plan = plan_frames(batch, self.training, k)
         fb, s0 = frenet_batch(batch, plan, with_points=False)
         _, (h, _) = self.encoder(history_sequence(fb.hist, fb.hist_mask))  # h: [layers, R, H]; hist 0 where masked
-        sd = self.decoder(h[-1], fb).traj[:, 0]  # [R, Tf, 2]
+        sd = self.decoder.decode(h[-1], fb).traj[:, 0]  # [R, Tf, 2]
         lane_xy = trajectory_from_frame(sd, plan.lanes, s0)  # [R, Tf, 2]
         traj = assemble_modes(lane_xy, _repeat_best(lane_xy, b, k), plan, k)  # [B, K, Tf, 2]
         prob = rank_probabilities(b, k, traj.device)

@@ -2,8 +2,8 @@
 
 ``UST`` and the trainable baselines share one interface, ``forward(batch) -> Prediction`` and
 ``loss(pred, batch, weight)``, so the LightningModule wraps either without branching on which.
-A decoder that re-expresses the input in its own frames (the ``centerline`` decoder) sets ``needs_encoder`` and
-runs the encoder itself through ``forward_with_encoder``.
+Every decoder is handed the encoder (``decoder(encoder, batch)``, ``models/decoders/base.py``), so a decoder that
+re-expresses the input in its own frames (the ``centerline`` decoder) runs it itself, with no special path here.
 """
 
 from __future__ import annotations
@@ -40,9 +40,7 @@ class UST(nn.Module):
 
     def forward(self, batch: Batch, **extra: Any) -> Prediction:
         """Predict ``traj [B, K, Tf, 2]`` (target frame); ``extra`` holds decoder-specific inputs."""
-        if getattr(self.decoder, "needs_encoder", False):
-            return self.decoder.forward_with_encoder(self.encoder, batch, **extra)
-        return self.decoder(self.encoder(batch), batch, **extra)
+        return self.decoder(self.encoder, batch, **extra)
 
     def loss(self, pred: Prediction, batch: Batch, weight: torch.Tensor | None = None) -> torch.Tensor:
         """The decoder's training loss (scalar)."""

@@ -1,6 +1,6 @@
 """Decoder registry (paper section III-C): name -> class, all following :mod:`ust_bench.models.decoders.base`.
 
-A new decoder (e.g. the centerline decoder of the Argoverse issue) is one file plus one entry here; the
+A new decoder is one file plus one line in :data:`ust_bench.registry.DECODERS`; the
 parametrised tests in ``tests/test_decoders.py`` then cover it with no new test code.
 """
 
@@ -8,16 +8,14 @@ from __future__ import annotations
 
 from typing import Any, Final
 
+from ust_bench import registry
 from ust_bench.models.decoders.base import Decoder, Prediction
 from ust_bench.models.decoders.centerline import CenterlineDecoder
 from ust_bench.models.decoders.lstm import LSTMDecoder
 from ust_bench.models.decoders.variety import VarietyDecoder
 
-DECODERS: Final[dict[str, type[Decoder]]] = {
-    "lstm": LSTMDecoder,  # deterministic, K = 1, masked L2
-    "variety": VarietyDecoder,  # noise-injected, K samples, best-of-K loss
-    "centerline": CenterlineDecoder,  # one mode per candidate centerline's curvilinear frame, noise-filled to K
-}
+#: Name -> class, resolved from :data:`ust_bench.registry.DECODERS` (the names' one home).
+DECODERS: Final[dict[str, type[Decoder]]] = {name: registry.resolve(path) for name, path in registry.DECODERS.items()}
 
 
 def build_decoder(name: str, context_dim: int, hist_steps: int, fut_steps: int, **kw: Any) -> Decoder:

@@ -5,11 +5,14 @@ interchangeable behind one contract:
 
 - constructor ``(context_dim, hist_steps, fut_steps, **kw)``: flat primitive hyper-parameters only, so a
   LightningModule can ``save_hyperparameters()`` them;
-- ``forward(context [B, D], batch, **extra) -> Prediction``; ``extra`` carries inputs that only some decoders
-  need (a future map-based decoder gets its per-sample candidate lane frames, e.g. ``lanes [B, L, S, 2]``, this
-  way, or reads them from a batch subclass), and decoders ignore keys they do not use;
+- ``forward(encoder, batch, **extra) -> Prediction``: every decoder is handed the encoder and the batch. Most
+  encode once and decode the context (:class:`ContextDecoder`, whose ``decode(context [B, D], batch)`` the
+  history-only baselines also call); the centerline decoder re-encodes the scene in each candidate lane's frame;
+  ``extra`` carries optional inputs (a noise ``generator``), and decoders ignore keys they do not use;
 - ``loss(pred, batch, weight [B] | None) -> scalar`` with the decoder's own training criterion;
-- ``num_modes``: K, the number of trajectories per sample.
+- ``num_modes``: K, the number of trajectories per sample;
+- declared capabilities, read by the CLI and the LightningModule instead of probing: ``needs_lanes`` (batches
+  must carry candidate centerlines) and ``stochastic`` (takes ``num_modes``, ``noise_dim`` and ``noise_scale``).
 
 Every trajectory is in the target frame, in metres, for the ``fut_steps`` steps after the last history step.
 """
@@ -17,8 +20,9 @@ Every trajectory is in the target frame, in metres, for the ``fut_steps`` steps 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 from torch import nn
@@ -82,6 +86,10 @@ class Decoder(nn.Module, ABC):
 
     #: K, trajectories per sample.
     num_modes: int = 1
+    #: Batches must carry candidate centerlines (a lane table); without them the CLI falls back to ``variety``.
+    needs_lanes: ClassVar[bool] = False
+    #: Takes ``num_modes``, ``noise_dim`` and ``noise_scale`` (noise-injected modes).
+    stochastic: ClassVar[bool] = False
 
     def __init__(self, context_dim: int, hist_steps: int, fut_steps: int) -> None:
         super().__init__()
@@ -90,12 +98,12 @@ class Decoder(nn.Module, ABC):
         self.fut_steps = fut_steps
 
     @abstractmethod
-    def forward(self, context: torch.Tensor, batch: Batch, **extra: Any) -> Prediction:
-        """Decode.
+    def forward(self, encoder: Callable[[Batch], torch.Tensor], batch: Batch, **extra: Any) -> Prediction:
+        """Encode and decode.
 
         Args:
-            context: [B, D] encoder output.
-            batch: the batch the context was computed from (target history, masks).
+            encoder: the UST encoder, ``Batch -> [B', D]`` (``out_dim == context_dim``).
+            batch: the (Cartesian, target-frame) batch.
             **extra: decoder-specific inputs; unused keys are ignored.
 
         Returns:
@@ -113,4 +121,24 @@ class Decoder(nn.Module, ABC):
 
         Returns:
             Scalar loss.
+        """
+
+
+class ContextDecoder(Decoder):
+    """A decoder of one pooled context per sample: ``forward`` encodes the batch once and calls :meth:`decode`."""
+
+    def forward(self, encoder: Callable[[Batch], torch.Tensor], batch: Batch, **extra: Any) -> Prediction:
+        return self.decode(encoder(batch), batch, **extra)
+
+    @abstractmethod
+    def decode(self, context: torch.Tensor, batch: Batch, **extra: Any) -> Prediction:
+        """Decode a context.
+
+        Args:
+            context: [B, D] the encoder's (or a history encoder's) output.
+            batch: the batch the context was computed from (target history, masks).
+            **extra: decoder-specific inputs; unused keys are ignored.
+
+        Returns:
+            The prediction, ``traj [B, K, Tf, 2]``.
         """

@@ -5,8 +5,8 @@ coordinate system. With multiple candidate centerlines, we can define various or
 
 The paper uses "the basic implementation offered by Argoverse baseline" (jagjeet-singh/argoverse-forecasting):
 the whole input is re-expressed in each centerline's curvilinear frame and the network predicts in that frame.
-Here that means the *encoder* runs once per frame, so this decoder is handed the encoder
-(``needs_encoder = True``, :meth:`CenterlineDecoder.forward_with_encoder`).
+Here that means the *encoder* runs once per frame: the decoder contract hands every decoder the encoder
+(:meth:`CenterlineDecoder.forward`).
 
 Curvilinear frame of a centerline (:mod:`ust_bench.geometry`, the miter map): ``s`` arc length (m), ``d`` signed
 left offset (m). Conventions of this module:
@@ -48,6 +48,7 @@ Positions are mapped back to the target frame with :func:`ust_bench.geometry.fro
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any, Final
 
@@ -59,7 +60,6 @@ from ust_bench.geometry import from_frenet, to_frenet
 from ust_bench.losses import masked_l2, variety_loss
 from ust_bench.models.decoders.base import STATE_DIM, Decoder, Prediction, target_state
 from ust_bench.models.decoders.lstm import LSTMTrunk
-from ust_bench.models.encoder import USTEncoder
 from ust_bench.models.layers import last_observed_state, pad_points
 
 #: A lane with a segment shorter than this (m) is unusable: its direction is undefined (zero padding, duplicates).
@@ -373,9 +373,8 @@ class CenterlineDecoder(Decoder):
         squared: penalise squared distances instead of distances.
     """
 
-    #: UST hands this decoder the encoder: it encodes the scene once per curvilinear frame.
-    needs_encoder: bool = True
-    needs_lanes: bool = True  # batches must carry candidate centerlines (a lane table); the CLI falls back
+    needs_lanes = True  # batches must carry candidate centerlines (a lane table); the CLI falls back
+    stochastic = True  # the filler modes are noise-injected
 
     def __init__(
         self,
@@ -408,19 +407,12 @@ class CenterlineDecoder(Decoder):
         in_dim = context_dim + noise_dim + (STATE_DIM if use_state else 0)
         self.trunk = LSTMTrunk(in_dim, hidden, fut_steps, num_layers, dropout, output)
 
-    def forward(self, context: torch.Tensor, batch: Batch, **extra: Any) -> Prediction:
-        """Not available: the context must be computed in each centerline's frame, which needs the encoder.
-
-        Raises:
-            TypeError: always; use :meth:`forward_with_encoder` (``UST`` does when ``decoder.needs_encoder``).
-        """
-        raise TypeError(
-            "CenterlineDecoder re-encodes the scene in each centerline's curvilinear frame; call "
-            "forward_with_encoder(encoder, batch) instead of forward(context, batch)"
-        )
-
-    def forward_with_encoder(
-        self, encoder: USTEncoder, batch: Batch, generator: torch.Generator | None = None, **extra: Any
+    def forward(
+        self,
+        encoder: Callable[[Batch], torch.Tensor],
+        batch: Batch,
+        generator: torch.Generator | None = None,
+        **extra: Any,
     ) -> CenterlinePrediction:
         """Encode and decode in the curvilinear frames (oracle in training, every candidate at inference).
 
@@ -476,7 +468,7 @@ class CenterlineDecoder(Decoder):
             ValueError: when ``pred`` does not carry the curvilinear tensors.
         """
         if not isinstance(pred, CenterlinePrediction) or pred.sd is None or pred.sd_fut is None:
-            raise ValueError("CenterlineDecoder.loss needs the CenterlinePrediction of forward_with_encoder")
+            raise ValueError("CenterlineDecoder.loss needs the CenterlinePrediction of its forward")
         loss = masked_l2(pred.sd[:, 0], pred.sd_fut, batch.fut_mask, weight, squared=self.squared)
         if pred.sd.shape[1] > 1 and self.noise_weight > 0:
             noise = variety_loss(pred.sd[:, 1:], pred.sd_fut, batch.fut_mask, weight, squared=self.squared)

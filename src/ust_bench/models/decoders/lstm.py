@@ -22,7 +22,7 @@ from torch import nn
 
 from ust_bench.data.batch import Batch
 from ust_bench.losses import masked_l2
-from ust_bench.models.decoders.base import STATE_DIM, Decoder, Prediction, target_state
+from ust_bench.models.decoders.base import STATE_DIM, ContextDecoder, Prediction, target_state
 
 OUTPUTS: Final[tuple[str, ...]] = ("displacement", "residual", "position")
 
@@ -83,7 +83,7 @@ class LSTMTrunk(nn.Module):
         return origin.unsqueeze(1) + torch.cumsum(y, dim=1)  # [N, Tf, 2]
 
 
-class LSTMDecoder(Decoder):
+class LSTMDecoder(ContextDecoder):
     """Deterministic decoder: context + target state -> LSTM -> one trajectory (K = 1, ``prob`` None).
 
     Args:
@@ -118,7 +118,7 @@ class LSTMDecoder(Decoder):
         in_dim = context_dim + (STATE_DIM if use_state else 0)
         self.trunk = LSTMTrunk(in_dim, hidden, fut_steps, num_layers, dropout, output)
 
-    def forward(self, context: torch.Tensor, batch: Batch, **extra: Any) -> Prediction:
+    def decode(self, context: torch.Tensor, batch: Batch, **extra: Any) -> Prediction:
         state, last_pos = target_state(batch)  # [B, 5], [B, 2]
         x = torch.cat([context, state], dim=1) if self.use_state else context  # [B, D + 5]
         traj = self.trunk(x, last_pos, state[:, 2:4])  # [B, Tf, 2]

@@ -22,11 +22,11 @@ import torch
 
 from ust_bench.data.batch import Batch
 from ust_bench.losses import variety_loss
-from ust_bench.models.decoders.base import STATE_DIM, Decoder, Prediction, target_state
+from ust_bench.models.decoders.base import STATE_DIM, ContextDecoder, Prediction, target_state
 from ust_bench.models.decoders.lstm import LSTMTrunk
 
 
-class VarietyDecoder(Decoder):
+class VarietyDecoder(ContextDecoder):
     """Noise-injected LSTM decoder producing K sampled trajectories, trained with the variety loss.
 
     Args:
@@ -43,6 +43,8 @@ class VarietyDecoder(Decoder):
         use_state: feed the target's last state next to the context.
         squared: penalise the best mode's squared distances instead of distances.
     """
+
+    stochastic = True  # K noise-injected samples
 
     def __init__(
         self,
@@ -72,7 +74,7 @@ class VarietyDecoder(Decoder):
         in_dim = context_dim + noise_dim + (STATE_DIM if use_state else 0)
         self.trunk = LSTMTrunk(in_dim, hidden, fut_steps, num_layers, dropout, output)
 
-    def forward(
+    def decode(
         self, context: torch.Tensor, batch: Batch, generator: torch.Generator | None = None, **extra: Any
     ) -> Prediction:
         """Decode K noisy samples per target.

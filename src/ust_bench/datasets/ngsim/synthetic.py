@@ -1,7 +1,7 @@
 """Synthetic NGSIM-like highway: writes raw NGSIM trajectory text files (the US-101 / I-80 layout).
 
 This is the embedded default and the reader-test fixture for the NGSIM benchmark (issue 5; paper section IV-A,
-"NGSIM"). It writes exactly the raw format that :mod:`ust_bench.data.ngsim` reads: 18 whitespace-separated
+"NGSIM"). It writes exactly the raw format that :mod:`ust_bench.datasets.ngsim.reader` reads: 18 whitespace-separated
 columns, feet, 10 Hz (column list in ``../shared/data/ngsim/SOURCE.md``). It cannot reproduce the paper's
 numbers: the traffic is simulated, not NGSIM's.
 
@@ -41,7 +41,8 @@ import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 
 from ust_bench.atomic import atomic_open
-from ust_bench.data.ngsim import COLUMNS, FEET_TO_M, FRAME_DT
+from ust_bench.datasets.ngsim.reader import COLUMNS, FRAME_DT
+from ust_bench.datasets.ngsim.spec import FEET_TO_M
 
 FT: Final[float] = FEET_TO_M  # m per ft; the reader multiplies by the same constant
 RAW_COLUMNS: Final[tuple[str, ...]] = COLUMNS  # the 18 raw columns, in file order

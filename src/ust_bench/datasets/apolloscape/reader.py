@@ -18,9 +18,9 @@ from typing import Final
 
 import numpy as np
 
-from ust_bench.data.files import discover_files
-from ust_bench.data.spec import APOLLOSCAPE
+from ust_bench.data.files import discover_files, file_level_split
 from ust_bench.data.windows import Recording
+from ust_bench.datasets.apolloscape.spec import APOLLOSCAPE
 from ust_bench.errors import InputError, first_duplicate
 
 FIELDS: Final[tuple[str, ...]] = (
@@ -37,9 +37,6 @@ FIELDS: Final[tuple[str, ...]] = (
 )
 #: Column counts accepted: the 10-field train/test format and the 5-field leaderboard format.
 ACCEPTED_COLUMNS: Final[tuple[int, ...]] = (10, 5)
-#: The validation split: files at sorted index i with i % 5 == 2 (docs/datasets.md; 11 of the 53 real files).
-VAL_EVERY: Final[int] = 5
-VAL_OFFSET: Final[int] = 2
 
 
 def parse_file(path: Path) -> np.ndarray:
@@ -189,16 +186,11 @@ def discover(raw: Path | list[Path]) -> list[Path]:
 
 
 def split_files(files: list[Path]) -> dict[str, list[Path]]:
-    """Deterministic file-level split: sorted by name, index i % 5 == 2 is validation, the rest training.
-
-    Whole files go to one side, so windows of one recording never land on both. A single file goes to training.
-    Test-input files (``prediction_test*``) form their own ``test`` split.
+    """The file-level split (:func:`~ust_bench.data.files.file_level_split`: sorted by name, i % 5 == 2 is
+    validation). Test-input files (``prediction_test*``) form their own ``test`` split.
     """
     test = [p for p in files if is_test_file(p)]
-    train_like = sorted((p for p in files if not is_test_file(p)), key=lambda p: p.name)
-    out: dict[str, list[Path]] = {"train": [], "val": []}
-    for i, p in enumerate(train_like):
-        out["val" if (len(train_like) > 1 and i % VAL_EVERY == VAL_OFFSET) else "train"].append(p)
+    out = file_level_split([p for p in files if not is_test_file(p)])
     if test:
         out["test"] = test
     return out

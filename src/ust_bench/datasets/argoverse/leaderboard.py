@@ -7,7 +7,7 @@ Table II; see PROTOCOLS.md), vectorised with numpy, for a predictions file again
   ``[K, 30, 2]`` (K >= 1 modes, the 30 future steps, x/y in city metres) and optionally ``prob_<id>`` of shape
   ``[K]``. ``ust-bench predict argoverse`` writes it with :func:`write_argoverse_predictions`.
 - **Ground truth.** The ``AGENT`` track of every ``*.csv`` in the directory (read with
-  :func:`~ust_bench.data.argoverse.read_av1_csv`); its future is steps 20..49 (the 30 timestamps after the 20
+  :func:`~ust_bench.datasets.argoverse.reader.read_av1_csv`); its future is steps 20..49 (the 30 timestamps after the 20
   observed ones).
 - **Choosing the modes.** With probabilities: a stable sort by descending probability, the first ``k`` kept (and
   renormalised; that only matters to the probability-weighted variants, which are not returned). Without: the first
@@ -32,14 +32,16 @@ import os
 import zipfile
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Final
+from typing import Any, Final
 
 import numpy as np
+from rich.table import Table
 
 from ust_bench.atomic import atomic_open
-from ust_bench.data.argoverse import SkipSequence, read_av1_csv
-from ust_bench.data.spec import ARGOVERSE1
-from ust_bench.errors import InputError
+from ust_bench.bench.tables import fmt, latest_by_model, source
+from ust_bench.datasets.argoverse.reader import read_av1_csv
+from ust_bench.datasets.argoverse.spec import ARGOVERSE1
+from ust_bench.errors import InputError, SkipRecording
 
 __all__ = [
     "FUTURE_STEPS",
@@ -218,7 +220,7 @@ def read_argoverse_ground_truth(gt_dir: str | os.PathLike[str]) -> dict[str, np.
         seen[path.stem] = path
         try:
             rec, info = read_av1_csv(path)
-        except SkipSequence as skip:
+        except SkipRecording as skip:
             raise InputError(path, None, "OBJECT_TYPE", f"cannot score this sequence: {skip.reason}") from None
         agent = rec.track == info.target_track
         steps = rec.step[agent]
@@ -308,3 +310,49 @@ def score_argoverse(
         "k": k,
         "count": len(gt),
     }
+
+
+# ------------------------------------------------------------------------------------- submission and table
+#: Table II, Argoverse test set, K = 6: minADE / minFDE (m).
+ARGOVERSE_TABLE: Final[dict[str, dict[str, float]]] = {
+    "NN+map": {"min_ade": 2.28, "min_fde": 4.80},
+    "LSTM+map": {"min_ade": 2.25, "min_fde": 4.67},
+    "LSTM+social+map": {"min_ade": 2.46, "min_fde": 4.67},
+    "UST": {"min_ade": 1.47, "min_fde": 2.94},
+}
+
+
+def argoverse_table(records: list[dict[str, Any]]) -> Table:
+    """Paper Table II (published, Argoverse test, K = 6) with our measured rows below."""
+    t = Table(title="Table II - Argoverse, minimum over K = 6 (m); published rows are the paper's test set")
+    for col in ("method", "source", "minADE", "minFDE", "miss rate", "ADE (K=1)", "FDE (K=1)"):
+        t.add_column(col, justify="left" if col in ("method", "source") else "right")
+    for name, row in ARGOVERSE_TABLE.items():
+        t.add_row(name, "published: test", fmt(row["min_ade"]), fmt(row["min_fde"]), "-", "-", "-", style="dim")
+    for r in latest_by_model(records):
+        m = r.get("metrics", {})
+        t.add_row(
+            r.get("model", "?"),
+            source(r),
+            *(fmt(m.get(k)) for k in ("min_ade", "min_fde", "miss_rate", "ade", "fde")),
+        )
+    return t
+
+
+def write_submission(world: np.ndarray, prob: np.ndarray, meta: Any, spec: Any, out_dir: Path) -> list[Path]:
+    """The ``.npz`` of ``ust-bench score argoverse``: ``<seq_id>`` [K, Tf, 2] city frame and ``prob_<seq_id>`` [K]."""
+    names = meta.column("recording").to_pylist()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / "predictions.npz"
+    preds, probs = dict(zip(names, world, strict=True)), dict(zip(names, prob, strict=True))
+    write_argoverse_predictions(path, preds, probs, steps=spec.fut_steps)
+    return [path]
+
+
+def render_scores(scores: dict[str, Any], options: dict[str, Any]) -> Table:
+    """``score argoverse``'s table: minADE, minFDE and miss rate at the chosen K."""
+    t = Table(title=f"Argoverse forecasting metric (K = {scores['k']}, {scores['count']} sequences)")
+    for col in ("minADE", "minFDE", "miss rate"):
+        t.add_column(col, justify="right")
+    t.add_row(f"{scores['min_ade']:.4f}", f"{scores['min_fde']:.4f}", f"{scores['miss_rate']:.4f}")
+    return t

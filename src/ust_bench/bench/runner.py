@@ -1,4 +1,4 @@
-"""Library entry points behind the CLI: train, evaluate and predict. The CLI only parses and renders."""
+"""Library entry points behind the CLI: datamodules, train, evaluate and predict. The CLI only parses and renders."""
 
 from __future__ import annotations
 
@@ -15,12 +15,70 @@ import torch
 from lightning.pytorch.callbacks import ModelCheckpoint, RichProgressBar
 from lightning.pytorch.loggers import CSVLogger
 
-from ust_bench.data.batch import Batch
-from ust_bench.data.datamodule import DATAMODULES, PointSetDataModule
+from ust_bench.data.datamodule import PointSetDataModule
+from ust_bench.datasets import DATASETS, get_dataset
 from ust_bench.metrics import build_metrics, metric_kwargs
 from ust_bench.models.baselines import BASELINES, build_baseline
-from ust_bench.models.decoders.base import Prediction
-from ust_bench.models.forecaster import Forecaster
+from ust_bench.models.forecaster import NETWORKS, Forecaster
+
+
+def make_datamodule(
+    dataset: str,
+    raw: list[Path] | Path | None,
+    data: Path | None,
+    *,
+    context_range: float | None = None,
+    align_heading: bool = False,
+    batch_size: int = 128,
+    augment_rotation: bool = False,
+    seed: int = 0,
+    cache: Path | None = None,
+    map_dir: Path | None = None,
+) -> PointSetDataModule:
+    """The datamodule of a registry dataset from the CLI's options (``context_range`` in the store's unit).
+
+    Raises:
+        ValueError: an unknown dataset, or ``--map-dir`` for a dataset that takes none.
+    """
+    entry = get_dataset(dataset)
+    if isinstance(raw, list):
+        raw = raw[0] if len(raw) == 1 else list(raw)
+    return PointSetDataModule(
+        entry,
+        raw=raw or None,
+        data_dir=data,
+        cache_root=cache,
+        params=entry.store.params(entry.spec, context_range, align_heading),
+        batch_size=batch_size,
+        augment_rotation=augment_rotation,
+        seed=seed,
+        map_dir=map_dir,
+    )
+
+
+def class_weights(value: str, manifest: dict[str, Any]) -> str:
+    """Per-type loss weights for ``Forecaster(type_weights=...)``.
+
+    Args:
+        value: ``none``, ``wsade`` (leaderboard class weight / class frequency in the training split, normalised to
+            a mean of 1 over the training samples), or six comma-separated numbers (returned as given).
+        manifest: the prepared dataset's manifest (its training split's per-type counts).
+    """
+    from ust_bench.data.spec import METRIC_CLASSES, AgentType
+
+    if value in ("", "none"):
+        return ""
+    if value != "wsade":
+        return value
+    per_type = manifest["splits"]["train"]["per_type"]
+    weights = [0.0] * len(AgentType)
+    total = sum(per_type.values())
+    for _, (types, w) in METRIC_CLASSES.items():
+        n = sum(per_type[AgentType(t).name.lower()] for t in types)
+        for t in types:
+            weights[int(t)] = w * total / max(n, 1)
+    mean = sum(weights[int(t)] * per_type[AgentType(int(t)).name.lower()] for t in AgentType) / max(total, 1)
+    return ",".join(f"{w / mean:.4f}" for w in weights)
 
 
 @dataclass
@@ -194,7 +252,8 @@ def load_predictor(
         if hp.get("dec_output", "residual") != "residual":
             name += f"-{hp['dec_output']}"  # e.g. UST-displacement: a variant gets its own table row
         dataset, context = hp.get("dataset"), hp.get("context_range")
-        if dataset in DATAMODULES and context and context != DATAMODULES[dataset].default_context():
+        entry = DATASETS.get(dataset)
+        if entry is not None and context is not None and context != entry.store.default_context(entry.spec):
             name += f"-{context:g}"  # e.g. the paper's UST-180 on NGSIM
         model.eval()
         return model.net, name, {"checkpoint": str(checkpoint), "hparams": hp}
@@ -202,18 +261,11 @@ def load_predictor(
         raise ValueError("give a checkpoint or a baseline")
     if baseline not in BASELINES:
         raise ValueError(f"unknown baseline {baseline!r}; valid: {sorted(BASELINES)}")
-    if BASELINES[baseline].trainable:
+    if baseline in NETWORKS:
         raise ValueError(f"baseline {baseline!r} is trained: train it with `train --network {baseline}` first")
     model = build_baseline(baseline, hist_steps, fut_steps)
     model.eval()
     return model, display_name(baseline), {"baseline": baseline}
-
-
-@torch.no_grad()
-def predict_batches(model: torch.nn.Module, loader: Any) -> list[tuple[Batch, Prediction]]:
-    """Run a model over a loader in eval mode."""
-    model.eval()
-    return [(batch, model(batch)) for batch in loader]
 
 
 @torch.no_grad()
@@ -235,22 +287,23 @@ def evaluate(
     return values, count
 
 
-def prediction_dataset(dm: PointSetDataModule, raw: Path | list[Path]) -> Any:
-    """The samples to predict for raw input files (no future needed); see ``PointSetDataModule.prediction_dataset``."""
-    return dm.prediction_dataset(raw)
-
-
 def predict_submission(
-    dataset: str, model: torch.nn.Module, dm: PointSetDataModule, raw: Path | list[Path], out_dir: Path
+    model: torch.nn.Module, dm: PointSetDataModule, raw: Path | list[Path], out_dir: Path
 ) -> list[Path]:
-    """Predict every input sequence and write the dataset's submission files; returns their paths."""
+    """Predict every input sequence and write the dataset's submission files; returns their paths.
+
+    Raises:
+        ValueError: the dataset has no submission format.
+    """
     import numpy as np
 
     from ust_bench.data.dataset import identity_collate
 
-    if dataset not in SUBMISSION_WRITERS:
-        raise ValueError(f"no submission format for {dataset!r}; have: {sorted(SUBMISSION_WRITERS)}")
-    ds = prediction_dataset(dm, raw)
+    board = dm.entry.leaderboard
+    if board is None or board.write_submission is None:
+        have = sorted(k for k, e in DATASETS.items() if e.leaderboard and e.leaderboard.write_submission)
+        raise ValueError(f"no submission format for {dm.entry.name!r}; have: {have}")
+    ds = dm.prediction_dataset(raw)
     loader = torch.utils.data.DataLoader(ds, batch_size=256, collate_fn=identity_collate)
     worlds, probs = [], []
     with torch.no_grad():
@@ -263,50 +316,31 @@ def predict_submission(
             traj = torch.gather(pred.traj, 1, order[..., None, None].expand_as(pred.traj))  # [B, K, Tf, 2]
             worlds.append(batch.to_world(traj).numpy())  # [B, K, Tf, 2] float64
             probs.append(torch.gather(prob, 1, order).numpy())  # [B, K]
-    return SUBMISSION_WRITERS[dataset](np.concatenate(worlds), np.concatenate(probs), ds.meta, dm.spec, out_dir)
+    return board.write_submission(np.concatenate(worlds), np.concatenate(probs), ds.meta, dm.spec, out_dir)
 
 
-def _write_argoverse(world, prob, meta, spec, out_dir: Path) -> list[Path]:
-    """The ``.npz`` of ``ust-bench score argoverse``: ``<seq_id>`` [K, Tf, 2] city frame and ``prob_<seq_id>`` [K]."""
-    from ust_bench.scoring_argoverse import write_argoverse_predictions
+def predictor_with_data(
+    dataset: str,
+    checkpoint: Path | None,
+    baseline: str | None,
+    raw: list[Path] | Path | None,
+    data: Path | None,
+    map_dir: Path | None = None,
+) -> tuple[torch.nn.Module, str, dict[str, Any], PointSetDataModule]:
+    """A model (checkpoint or baseline) and a datamodule windowed as the checkpoint's training data was.
 
-    names = meta.column("recording").to_pylist()
-    out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / "predictions.npz"
-    preds, probs = dict(zip(names, world, strict=True)), dict(zip(names, prob, strict=True))
-    write_argoverse_predictions(path, preds, probs, steps=spec.fut_steps)
-    return [path]
-
-
-def _write_apolloscape(world, prob, meta, spec, out_dir: Path) -> list[Path]:
-    """The official 5-column result file (6 future frames per test sequence) plus considered_objects.txt."""
-    import numpy as np
-
-    from ust_bench.scoring import write_apolloscape_result, write_considered
-
-    rec = meta.column("recording").to_pylist()
-    track = meta.column("track_id").to_numpy()
-    frame = meta.column("frame").to_numpy()
-    raw_type = meta.column("raw_type").to_numpy()
-    rows: list[tuple[int, int, int, float, float]] = []
-    considered: list[list[int]] = []
-    order: dict[str, list[int]] = {}
-    for i, r in enumerate(rec):
-        order.setdefault(r, []).append(i)
-    for _, idx in sorted(order.items()):  # recording names carry the sequence number, zero-padded
-        idx_sorted = sorted(idx, key=lambda i: track[i])
-        considered.append([int(track[i]) for i in idx_sorted])
-        last = int(frame[idx_sorted[0]])
-        for k in range(spec.fut_steps):
-            for i in idx_sorted:
-                x, y = world[i, 0, k]
-                rows.append((last + 1 + k, int(track[i]), int(raw_type[i]), float(x), float(y)))
-    out_dir.mkdir(parents=True, exist_ok=True)
-    result = out_dir / "prediction_result.txt"
-    cons = out_dir / "considered_objects.txt"
-    write_apolloscape_result(result, np.array(rows, dtype=np.float64))
-    write_considered(cons, considered)
-    return [result, cons]
-
-
-SUBMISSION_WRITERS = {"apolloscape": _write_apolloscape, "argoverse": _write_argoverse, "argoverse2": _write_argoverse}
+    Every recorded windowing value is honoured, a context range of 0 included (the context control); a checkpoint
+    that recorded none (or a baseline) gets the dataset's default.
+    """
+    spec = get_dataset(dataset).spec
+    model, name, info = load_predictor(checkpoint, baseline, spec.hist_steps, spec.fut_steps)
+    hp = info.get("hparams", {})
+    dm = make_datamodule(
+        dataset,
+        raw,
+        data,
+        context_range=hp.get("context_range"),
+        align_heading=bool(hp.get("align_heading", False)),
+        map_dir=map_dir,
+    )
+    return model, name, info, dm

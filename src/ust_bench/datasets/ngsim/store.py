@@ -5,8 +5,8 @@ sample carries ~110 context points (UST, +-90 ft), so 1M raw rows become ~3.5 GB
 caps a converter at ~80k rows/s. conv-social-pooling itself keeps only the tracks and builds each neighbour grid in
 its Dataset's ``__getitem__``. We do the same with point sets: ``prepare`` stores each (file, split, parity)
 recording's rows once (about 40 bytes a row) and the index of its samples, and the Dataset cuts every batch with
-:func:`~ust_bench.data.windows_lane.window_lane_recording` (``rows=batch``, a per-recording
-:class:`~ust_bench.data.windows_lane.LaneIndex` built once), which gives exactly the samples of windowing the whole
+:func:`~ust_bench.datasets.ngsim.highway.window_highway_recording` (``rows=batch``, a per-recording
+:class:`~.highway.HighwayIndex` built once), which gives exactly the samples of windowing the whole
 recording (tested). The context box is therefore not part of the cache: UST (+-90 ft) and UST-180 (+-180 ft) read
 the same prepared directory and differ only in the Dataset's parameters.
 
@@ -37,7 +37,6 @@ from torch.utils.data import Dataset
 
 from ust_bench.data.batch import Batch
 from ust_bench.data.dataset import Augmented, gather_batch
-from ust_bench.data.ngsim import LaneRecording, NgsimTable, iter_recordings
 from ust_bench.data.schema import NUM_POINT_FIELDS, SCHEMA_VERSION
 from ust_bench.data.shards import (
     MANIFEST,
@@ -47,20 +46,20 @@ from ust_bench.data.shards import (
     source_identity,
     staged_dir,
 )
-from ust_bench.data.spec import NGSIM, AgentType, DatasetSpec
+from ust_bench.data.spec import AgentType, DatasetSpec
 from ust_bench.data.windows import SampleArrays, _type_code_lut
-from ust_bench.data.windows_lane import (
-    LaneIndex,
-    LaneWindowParams,
-    build_lane_index,
-    lane_targets,
-    window_lane_recording,
+from ust_bench.datasets.ngsim.highway import (
+    HighwayIndex,
+    HighwayWindowParams,
+    build_highway_index,
+    highway_targets,
+    window_highway_recording,
 )
+from ust_bench.datasets.ngsim.reader import READER_SPLITS, HighwayRecording, NgsimTable, iter_recordings
+from ust_bench.datasets.ngsim.spec import NGSIM
 
-#: Split name of every source in the cache key and the manifest: the split is by vehicle id within each file.
-READER_SPLITS: Final[str] = "(by reader)"
 #: ``manifest["layout"]`` of this form (point-set shards have none).
-LAYOUT: Final[str] = "lane-recordings"
+LAYOUT: Final[str] = "highway-recordings"
 ROWS_FILE: Final[str] = "rows.parquet"
 SAMPLES_FILE: Final[str] = "samples.parquet"
 WRITE_OPTIONS: Final[dict[str, Any]] = {"compression": "lz4", "use_dictionary": ["recording"]}
@@ -89,7 +88,7 @@ SAMPLES_SCHEMA: Final[pa.Schema] = pa.schema([
 
 
 @dataclass(frozen=True)
-class LaneCacheParams:
+class HighwayCacheParams:
     """What a prepared NGSIM directory depends on besides its sources (the context box is applied per batch).
 
     Attributes:
@@ -99,16 +98,16 @@ class LaneCacheParams:
     min_future: int | None = None
 
 
-def _key_params(params: LaneWindowParams) -> LaneCacheParams:
-    return LaneCacheParams(min_future=params.min_future)
+def _key_params(params: HighwayWindowParams) -> HighwayCacheParams:
+    return HighwayCacheParams(min_future=params.min_future)
 
 
-def _cache_key(files: Sequence[Path], params: LaneWindowParams, spec: DatasetSpec) -> str:
+def _cache_key(files: Sequence[Path], params: HighwayWindowParams, spec: DatasetSpec) -> str:
     return cache_key(spec, _key_params(params), {READER_SPLITS: list(files)}, {"layout": LAYOUT})
 
 
-def lane_cache_dir(
-    cache_root: Path, files: Sequence[Path], params: LaneWindowParams, spec: DatasetSpec = NGSIM
+def highway_cache_dir(
+    cache_root: Path, files: Sequence[Path], params: HighwayWindowParams, spec: DatasetSpec = NGSIM
 ) -> Path:
     """The deterministic prepared directory of ``files`` (independent of the context range)."""
     return cache_dir(cache_root, spec, _cache_key(files, params, spec))
@@ -120,11 +119,11 @@ def _split_stats() -> dict[str, Any]:
     return {"files": 0, "samples": 0, "rows": 0, "points": None, "per_type": per_type, "recordings": []}
 
 
-def prepare_lane_shards(
+def prepare_highway(
     files: Sequence[Path],
     read_table: Callable[[Path], NgsimTable],
     cache_root: Path,
-    params: LaneWindowParams,
+    params: HighwayWindowParams,
     *,
     spec: DatasetSpec = NGSIM,
     progress: Callable[[Path], None] | None = None,
@@ -133,7 +132,7 @@ def prepare_lane_shards(
     """Parse raw NGSIM files once into recordings and a sample index.
 
     Args:
-        files: raw trajectory files (ids by :func:`~ust_bench.data.ngsim.dataset_ids`, applied by ``read_table``).
+        files: raw trajectory files (ids by :func:`~.reader.dataset_ids`, applied by ``read_table``).
         read_table: one file -> its parsed table (the reader).
         cache_root: where prepared datasets live.
         params: only ``min_future`` matters here; the rest is used per batch.
@@ -169,7 +168,7 @@ def prepare_lane_shards(
                 for rec in iter_recordings(table, splits=splits, chunk_frames=None):
                     file_splits.add(rec.split)
                     st = stats[rec.split]
-                    tgt = lane_targets(rec, spec, params)
+                    tgt = highway_targets(rec, spec, params)
                     rec_i = len(st["recordings"])
                     _write_recording(writers[rec.split], rec, rec_i, tgt, st["samples"], lut)
                     st["recordings"].append({
@@ -225,7 +224,7 @@ def prepare_lane_shards(
 
 def _write_recording(
     writers: tuple[pq.ParquetWriter, pq.ParquetWriter],
-    rec: LaneRecording,
+    rec: HighwayRecording,
     rec_i: int,
     tgt: np.ndarray,
     first_id: int,
@@ -260,7 +259,7 @@ def _write_recording(
 
 
 @dataclass
-class LaneSplit:
+class HighwaySplit:
     """One prepared split in memory: its recordings (views of the rows table) and its sample index.
 
     Attributes:
@@ -272,7 +271,7 @@ class LaneSplit:
         agent_type: [N] int64 canonical type of each sample's target.
     """
 
-    recordings: list[LaneRecording]
+    recordings: list[HighwayRecording]
     sample_rec: np.ndarray
     sample_row: np.ndarray
     meta: pa.Table
@@ -282,7 +281,7 @@ class LaneSplit:
         return len(self.sample_rec)
 
 
-def read_lane_split(directory: Path, split: str) -> LaneSplit:
+def read_highway_split(directory: Path, split: str) -> HighwaySplit:
     """Load one split of a prepared NGSIM directory.
 
     Raises:
@@ -303,7 +302,7 @@ def read_lane_split(directory: Path, split: str) -> LaneSplit:
     for info in manifest["splits"][split]["recordings"]:
         a, b = info["rows"]
         recs.append(
-            LaneRecording.from_frames(
+            HighwayRecording.from_frames(
                 frame=col["frame"][a:b],
                 name=info["name"],
                 source=Path(info["source"]),
@@ -320,7 +319,7 @@ def read_lane_split(directory: Path, split: str) -> LaneSplit:
             )
         )
     samples = pq.read_table(directory / split / SAMPLES_FILE)
-    return LaneSplit(
+    return HighwaySplit(
         recordings=recs,
         sample_rec=samples.column("recording_index").to_numpy().astype(np.int64),
         sample_row=samples.column("row").to_numpy().astype(np.int64),
@@ -348,7 +347,7 @@ def samples_to_arrays(arrays: SampleArrays) -> SplitArrays:
     )
 
 
-class LaneSampleDataset(Augmented, Dataset):
+class HighwaySampleDataset(Augmented, Dataset):
     """NGSIM samples of one or more prepared splits, windowed per batch with a given context box.
 
     Args:
@@ -361,8 +360,8 @@ class LaneSampleDataset(Augmented, Dataset):
 
     def __init__(
         self,
-        splits: Iterable[LaneSplit],
-        params: LaneWindowParams,
+        splits: Iterable[HighwaySplit],
+        params: HighwayWindowParams,
         *,
         spec: DatasetSpec = NGSIM,
         augment_rotation: bool = False,
@@ -376,7 +375,7 @@ class LaneSampleDataset(Augmented, Dataset):
         self.sample_row = np.concatenate([s.sample_row for s in splits])  # [N]
         self._meta = pa.concat_tables([s.meta for s in splits])
         self.agent_type = np.concatenate([s.agent_type for s in splits])
-        self._index: dict[int, LaneIndex] = {}
+        self._index: dict[int, HighwayIndex] = {}
         self.augment_rotation = augment_rotation
         self.seed = seed
 
@@ -391,10 +390,10 @@ class LaneSampleDataset(Augmented, Dataset):
     def fut_steps(self) -> int:
         return self.spec.fut_steps
 
-    def index(self, r: int) -> LaneIndex:
+    def index(self, r: int) -> HighwayIndex:
         """The context-search index of recording ``r``, built on first use (~0.2 us a row)."""
         if r not in self._index:
-            self._index[r] = build_lane_index(self.recordings[r], self.spec)
+            self._index[r] = build_highway_index(self.recordings[r], self.spec)
         return self._index[r]
 
     def window(self, idx: np.ndarray) -> tuple[SplitArrays, np.ndarray]:
@@ -406,7 +405,7 @@ class LaneSampleDataset(Augmented, Dataset):
         bounds = np.flatnonzero(np.diff(rec_of[order])) + 1
         for group in np.split(order, bounds):
             r = int(rec_of[group[0]])
-            got = window_lane_recording(
+            got = window_highway_recording(
                 self.recordings[r], self.spec, self.params, rows=row_of[group], index=self.index(r)
             )
             if len(got) != len(group):

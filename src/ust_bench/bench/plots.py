@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Final
+from typing import Any, Final
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -202,3 +202,77 @@ def plot_scene(
     with atomic_open(out, "wb") as fh:
         fig.savefig(fh, format="png", dpi=dpi)
     return out
+
+
+def plot_sample(model: Any, batch: Any, out: Path, *, title: str = "", context: bool = True) -> Path:
+    """Predict the first sample of ``batch`` and draw it with :func:`plot_scene`, everything in world metres.
+
+    Args:
+        model: a Batch -> Prediction module (a checkpoint's net or a baseline), put in eval mode here.
+        batch: a :class:`~ust_bench.data.batch.Batch`; sample 0 is drawn (missing steps are left out).
+        out: the PNG path.
+        title: figure title.
+        context: also draw the context points the encoder saw.
+
+    Returns:
+        The written path.
+    """
+    import torch
+
+    from ust_bench.data.schema import F_IS_TARGET, F_X, F_Y
+
+    model.eval()
+    with torch.no_grad():
+        pred = model(batch)
+    world = batch.to_world
+    hist = world(batch.hist)[0].numpy()  # [Th, 2]
+    hist[~batch.hist_mask[0].numpy()] = np.nan
+    fut = None
+    if bool(batch.fut_mask[0].any()):
+        fut = world(batch.fut)[0].numpy()  # [Tf, 2]
+        fut[~batch.fut_mask[0].numpy()] = np.nan
+    lanes = []
+    if batch.lanes is not None:
+        lanes = [world(batch.lanes[:, i])[0].numpy() for i in range(batch.lanes.shape[1]) if batch.lane_mask[0, i]]
+    ctx = None
+    if context:
+        first = batch.point_sample == 0  # [P] points of sample 0
+        other = first & (batch.points[:, F_IS_TARGET] != 1)  # [P]
+        ctx = world(batch.points[other][None, :, [F_X, F_Y]])[0].numpy()  # [N, 2] the encoder's context points
+    return plot_scene(
+        out,
+        history=hist,
+        future=fut,
+        predictions=world(pred.traj)[0].numpy(),  # [K, Tf, 2]
+        probs=None if pred.prob is None else pred.prob[0].numpy(),
+        lanes=lanes,
+        context=ctx,
+        title=title,
+    )
+
+
+def select_sample(meta: Any, sequence: str, track: int | None = None, frame: int | None = None) -> int:
+    """The first sample of a recording (optionally of one target track and last observed frame).
+
+    Args:
+        meta: the dataset's per-sample table (``recording``, ``track_id``, ``frame`` columns).
+        sequence: the recording name (CSV stem, file stem).
+        track: the target's track id, or None for any.
+        frame: the target's last observed frame, or None for any.
+
+    Raises:
+        ValueError: no such recording (the message lists some), or no sample matches.
+    """
+    names = meta.column("recording").to_pylist()
+    if sequence not in names:
+        unique = list(dict.fromkeys(names))
+        shown = ", ".join(unique[:10]) + (" ..." if len(unique) > 10 else "")
+        raise ValueError(f"sequence {sequence!r} not in the input; have: {shown}")
+    ok = np.array(names) == sequence
+    if track is not None:
+        ok &= meta.column("track_id").to_numpy() == track
+    if frame is not None:
+        ok &= meta.column("frame").to_numpy() == frame
+    if not ok.any():
+        raise ValueError(f"no sample of {sequence!r} with track {track} and frame {frame}")
+    return int(np.flatnonzero(ok)[0])

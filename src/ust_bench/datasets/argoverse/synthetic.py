@@ -9,10 +9,10 @@ Formats written (facts in ``shared/data/argoverse1/SOURCE.md`` and ``argoverse2/
   are seen only within the AV's sensor range and come and go (occlusions, a new track id after some gaps), with
   UUID-like ids, in city-frame metres far from 0 (the extent of the real sample's coordinates of that city);
 - the lane map as an Argoverse 1 vector map ``pruned_argoverse_<CITY>_<id>_vector_map.xml`` (argoverse-api
-  ``vector_map_loader.py``; :func:`~ust_bench.data.maps.write_av1_vector_map`) and the same lanes as an Argoverse 2
+  ``vector_map_loader.py``; :func:`~.maps.write_av1_vector_map`) and the same lanes as an Argoverse 2
   ``log_map_archive_<CITY>_<id>.json`` (av2-api ``map_api.py``; :func:`write_av2_map_json`).
 
-The traffic is the urban street of :mod:`ust_bench.data.synthetic` (:func:`~ust_bench.data.synthetic.simulate`, IDM
+The traffic is the urban street of :mod:`ust_bench.data.traffic` (:func:`~ust_bench.data.traffic.simulate`, IDM
 vehicles, bikes, pedestrians, crossings). That street has no junction, so a candidate-centerline decoder would have
 nothing to choose between. Each scene therefore gets a four-way **junction** with side streets on both sides:
 
@@ -62,9 +62,7 @@ from typing import Final
 import numpy as np
 
 from ust_bench.atomic import atomic_write_text
-from ust_bench.data.maps import LaneMap, LaneSegment, av1_city_id, write_av1_vector_map
-from ust_bench.data.spec import ARGOVERSE1
-from ust_bench.data.synthetic import (
+from ust_bench.data.traffic import (
     KIND_FOLLOWER,
     SIM_DT,
     RoadNetwork,
@@ -73,6 +71,8 @@ from ust_bench.data.synthetic import (
     random_scene_config,
     simulate,
 )
+from ust_bench.datasets.argoverse.maps import LaneMap, LaneSegment, av1_city_id, write_av1_vector_map
+from ust_bench.datasets.argoverse.spec import ARGOVERSE1
 
 __all__ = [
     "AV_TRACK_ID",
@@ -675,7 +675,7 @@ def write_av2_map_json(path: str | Path, lane_map: LaneMap, *, z: float = 0.0, l
     m), ``predecessors``, ``successors``, ``left_neighbor_id``/``right_neighbor_id`` (id or null),
     ``is_intersection``, ``lane_type`` and lane-mark types derived from the neighbours. ``drivable_areas`` and
     ``pedestrian_crossings`` are written empty. Floats are written in full precision, so
-    :func:`~ust_bench.data.maps.read_av2_map` gives back the same centerlines. The AV1-only fields
+    :func:`~ust_bench.datasets.argoverse.maps.read_av2_map` gives back the same centerlines. The AV1-only fields
     ``turn_direction`` and ``has_traffic_control`` have no place in the format and are not written.
 
     Args:

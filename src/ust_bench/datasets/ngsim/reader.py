@@ -2,7 +2,7 @@
 
 The paper evaluates on NGSIM "with the same experiment setting as" Deo and Trivedi's CS-LSTM
 (nachiket92/conv-social-pooling). This module reads the raw trajectory text files and applies that protocol's
-data rules; :mod:`ust_bench.data.windows_lane` cuts the samples. Every choice, and where we deviate:
+data rules; :mod:`ust_bench.datasets.ngsim.highway` cuts the samples. Every choice, and where we deviate:
 
 - **Format.** 18 whitespace-separated numeric columns (:data:`COLUMNS`), no header, feet, 10 Hz. Any run of
   spaces or tabs separates columns; blank lines are skipped; ``\\r\\n`` is accepted.
@@ -31,7 +31,7 @@ data rules; :mod:`ust_bench.data.windows_lane` cuts the samples. Every choice, a
 - **Streaming.** A file is parsed in byte blocks (``block_bytes``; Arrow's CSV reader after whitespace
   normalisation, ``np.loadtxt`` as the fallback that finds bad lines) into compact columns (about 50 bytes per
   row), one file at a time. It is emitted as one recording per split and parity (``chunk_frames=None``, what the
-  prepared form :mod:`ust_bench.data.lane_shards` stores), or in time chunks of ``chunk_frames`` anchor frames
+  prepared form :mod:`ust_bench.datasets.ngsim.store` stores), or in time chunks of ``chunk_frames`` anchor frames
   (plus the 30 frames before and 50 after that their windows need) when samples are materialised.
 - **Bad input** raises :class:`~ust_bench.errors.InputError` naming the file, the 1-based line and the column:
   wrong column count, non-numeric or non-finite values, non-integral or out-of-range ids, lanes and classes,
@@ -47,7 +47,7 @@ from collections.abc import Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Final
+from typing import Any, Final
 
 import numpy as np
 import pyarrow as pa
@@ -55,10 +55,8 @@ import pyarrow.csv as pa_csv
 
 from ust_bench.data.files import discover_files
 from ust_bench.data.windows import Recording
+from ust_bench.datasets.ngsim.spec import FEET_TO_M
 from ust_bench.errors import InputError
-
-#: Exact international foot in metres; the only place NGSIM's feet are converted.
-FEET_TO_M: Final[float] = 0.3048
 
 #: NGSIM frame period: 10 Hz.
 FRAME_DT: Final[float] = 0.1
@@ -179,7 +177,7 @@ class NgsimTable:
 
 
 @dataclass(kw_only=True)
-class LaneRecording(Recording):
+class HighwayRecording(Recording):
     """A :class:`~ust_bench.data.windows.Recording` of one file, split and parity stream, with lanes.
 
     ``step`` is ``frame // 2``, ``t`` is ``frame * 0.1`` s, ``track`` the Vehicle_ID, ``raw_type`` the v_Class,
@@ -205,7 +203,7 @@ class LaneRecording(Recording):
     parity: int
 
     @classmethod
-    def from_frames(cls, *, frame: np.ndarray, **fields: object) -> LaneRecording:
+    def from_frames(cls, *, frame: np.ndarray, **fields: object) -> HighwayRecording:
         """A recording whose ``step`` and ``t`` follow from the raw frames: ``frame // 2`` and ``frame * 0.1`` s."""
         frame = np.asarray(frame, dtype=np.int64)
         return cls(step=frame // FRAME_STRIDE, t=frame * FRAME_DT, frame=frame, **fields)
@@ -502,7 +500,7 @@ def iter_recordings(
     *,
     splits: Sequence[str] = SPLITS,
     chunk_frames: int | None = DEFAULT_CHUNK_FRAMES,
-) -> Iterator[LaneRecording]:
+) -> Iterator[HighwayRecording]:
     """Emit a table as parity-stream recordings, one per (split, parity, time chunk) that holds samples.
 
     A chunk's samples are the sample rows whose frame lies in ``[f0, f0 + chunk_frames)``; its rows are every row of
@@ -549,9 +547,9 @@ def iter_recordings(
 
 def _recording(
     table: NgsimTable, rows: np.ndarray, sample: np.ndarray, split: str, parity: int, anchors: np.ndarray | None
-) -> LaneRecording:
+) -> HighwayRecording:
     """The rows ``rows`` of a table (one split and parity, sorted by segment and frame) as a recording."""
-    return LaneRecording.from_frames(
+    return HighwayRecording.from_frames(
         frame=table.frame[rows],
         name=table.name,
         source=table.path,
@@ -575,7 +573,7 @@ def read_ngsim(
     splits: Sequence[str] = SPLITS,
     chunk_frames: int = DEFAULT_CHUNK_FRAMES,
     block_bytes: int = DEFAULT_BLOCK_BYTES,
-) -> Iterator[LaneRecording]:
+) -> Iterator[HighwayRecording]:
     """Read a raw NGSIM file or directory, one file in memory at a time, as parity-stream recordings.
 
     Args:
@@ -585,7 +583,7 @@ def read_ngsim(
         block_bytes: bytes of text parsed at once.
 
     Yields:
-        :class:`LaneRecording` s, file by file (see :func:`iter_recordings`).
+        :class:`HighwayRecording` s, file by file (see :func:`iter_recordings`).
 
     Raises:
         InputError: on any malformed, empty or missing input.
@@ -596,3 +594,20 @@ def read_ngsim(
         table = read_table(path, dataset_id=ids[path], block_bytes=block_bytes)
         yield from iter_recordings(table, splits=splits, chunk_frames=chunk_frames)
         del table
+
+
+def discover(raw: Any) -> list[Path]:
+    """``--raw``: a directory or file (:func:`list_files`), or a list of them."""
+    if isinstance(raw, (list, tuple)):
+        return sorted(p for r in raw for p in list_files(Path(r)))
+    return list_files(Path(raw))
+
+
+#: The one split key of every NGSIM file: the split is by vehicle id within each file (conv-social-pooling), so
+#: the store applies it while parsing.
+READER_SPLITS: Final[str] = "(by reader)"
+
+
+def split_files(files: list[Path]) -> dict[str, list[Path]]:
+    """Every file under :data:`READER_SPLITS` (the store splits by vehicle id while parsing)."""
+    return {READER_SPLITS: sorted(files)}

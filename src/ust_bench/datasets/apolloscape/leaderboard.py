@@ -31,12 +31,15 @@ import math
 import os
 from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Final
+from typing import Any, Final
 
 import numpy as np
+from rich.table import Table
 
 from ust_bench.atomic import atomic_write_text
-from ust_bench.data.spec import APOLLOSCAPE, METRIC_CLASSES, AgentType
+from ust_bench.bench.tables import fmt, latest_by_model, source
+from ust_bench.data.spec import METRIC_CLASSES, AgentType
+from ust_bench.datasets.apolloscape.spec import APOLLOSCAPE
 from ust_bench.errors import InputError
 
 __all__ = [
@@ -324,3 +327,94 @@ def write_considered(path: str | os.PathLike[str], ids: Iterable[Iterable[int]])
                 raise ValueError(f"sequence {n}: object id must be an integer, got {v!r}")
         lines.append(" ".join(str(int(v)) for v in seq) + "\n")
     atomic_write_text(path, "".join(lines), fsync=True)  # a file users submit
+
+
+# ------------------------------------------------------------------------------------- submission and table
+#: Table I, ApolloScape test set (public leaderboard): ADE/FDE per class and weighted sums, metres.
+APOLLOSCAPE_TABLE: Final[dict[str, dict[str, float]]] = {
+    "StarNet": {
+        "ade_vehicle": 2.38, "ade_pedestrian": 0.78, "ade_bicycle": 1.86, "wsade": 1.34,
+        "fde_vehicle": 4.28, "fde_pedestrian": 1.51, "fde_bicycle": 3.46, "wsfde": 2.49,
+    },
+    "TrafficPredict": {
+        "ade_vehicle": 7.94, "ade_pedestrian": 7.18, "ade_bicycle": 12.88, "wsade": 8.58,
+        "fde_vehicle": 12.77, "fde_pedestrian": 11.12, "fde_bicycle": 22.79, "wsfde": 24.22,
+    },
+    "LSTM": {
+        "ade_vehicle": 2.88, "ade_pedestrian": 0.94, "ade_bicycle": 2.09, "wsade": 1.58,
+        "fde_vehicle": 5.25, "fde_pedestrian": 1.84, "fde_bicycle": 3.87, "wsfde": 2.97,
+    },
+    "CV": {
+        "ade_vehicle": 2.59, "ade_pedestrian": 0.81, "ade_bicycle": 2.17, "wsade": 1.47,
+        "fde_vehicle": 4.64, "fde_pedestrian": 1.58, "fde_bicycle": 4.02, "wsfde": 2.73,
+    },
+    "UST": {
+        "ade_vehicle": 2.10, "ade_pedestrian": 0.75, "ade_bicycle": 1.77, "wsade": 1.24,
+        "fde_vehicle": 3.65, "fde_pedestrian": 1.44, "fde_bicycle": 3.14, "wsfde": 2.25,
+    },
+}  # fmt: skip
+
+TABLE_COLUMNS: tuple[tuple[str, str], ...] = (
+    ("ade_vehicle", "ADE veh"),
+    ("ade_pedestrian", "ADE ped"),
+    ("ade_bicycle", "ADE bic"),
+    ("wsade", "WSADE"),
+    ("fde_vehicle", "FDE veh"),
+    ("fde_pedestrian", "FDE ped"),
+    ("fde_bicycle", "FDE bic"),
+    ("wsfde", "WSFDE"),
+)
+
+
+def apolloscape_table(records: list[dict[str, Any]]) -> Table:
+    """Paper Table I (published, ApolloScape test leaderboard) with our measured rows below."""
+    t = Table(title="Table I - ApolloScape trajectory (m); published rows are the paper's test leaderboard")
+    t.add_column("method")
+    t.add_column("source")
+    for _, label in TABLE_COLUMNS:
+        t.add_column(label, justify="right")
+    for name, row in APOLLOSCAPE_TABLE.items():
+        t.add_row(name, "published: test leaderboard", *(fmt(row[k]) for k, _ in TABLE_COLUMNS), style="dim")
+    for r in latest_by_model(records):
+        m = r.get("metrics", {})
+        t.add_row(r.get("model", "?"), source(r), *(fmt(m.get(k)) for k, _ in TABLE_COLUMNS))
+    return t
+
+
+def write_submission(world: np.ndarray, prob: np.ndarray, meta: Any, spec: Any, out_dir: Path) -> list[Path]:
+    """The official 5-column result file (6 future frames per test sequence) plus considered_objects.txt."""
+    rec = meta.column("recording").to_pylist()
+    track = meta.column("track_id").to_numpy()
+    frame = meta.column("frame").to_numpy()
+    raw_type = meta.column("raw_type").to_numpy()
+    rows: list[tuple[int, int, int, float, float]] = []
+    considered: list[list[int]] = []
+    order: dict[str, list[int]] = {}
+    for i, r in enumerate(rec):
+        order.setdefault(r, []).append(i)
+    for _, idx in sorted(order.items()):  # recording names carry the sequence number, zero-padded
+        idx_sorted = sorted(idx, key=lambda i: track[i])
+        considered.append([int(track[i]) for i in idx_sorted])
+        last = int(frame[idx_sorted[0]])
+        for k in range(spec.fut_steps):
+            for i in idx_sorted:
+                x, y = world[i, 0, k]
+                rows.append((last + 1 + k, int(track[i]), int(raw_type[i]), float(x), float(y)))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    result = out_dir / "prediction_result.txt"
+    cons = out_dir / "considered_objects.txt"
+    write_apolloscape_result(result, np.array(rows, dtype=np.float64))
+    write_considered(cons, considered)
+    return [result, cons]
+
+
+def render_scores(scores: dict[str, Any], options: dict[str, Any]) -> Table:
+    """``score apolloscape``'s table: ADE/FDE per class and the weighted sums."""
+    t = Table(title=f"ApolloScape leaderboard metric: {Path(options['result']).name}")
+    for col in ("", "vehicle", "pedestrian", "bicycle", "weighted"):
+        t.add_column(col, justify="right")
+    for m in ("ade", "fde"):
+        t.add_row(
+            m.upper(), *(f"{scores[m][c]:.4f}" for c in ("vehicle", "pedestrian", "bicycle")), f"{scores['ws' + m]:.4f}"
+        )
+    return t

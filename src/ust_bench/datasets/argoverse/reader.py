@@ -18,7 +18,7 @@ predictions can be written back under the raw ids (``SequenceInfo.seq_id`` is th
 submission, ``target_id`` the AGENT/focal track's raw id).
 
 A sequence whose target cannot be predicted (no AGENT/focal track, or fewer than ``hist_steps`` observed steps)
-raises :class:`SkipSequence` with its reason, which the converter counts in its manifest. Malformed files raise
+raises :class:`SkipRecording` with its reason, which the converter counts in its manifest. Malformed files raise
 :class:`~ust_bench.errors.InputError` naming the file, the 1-based line (CSV, header = line 1) or row (parquet,
 first data row = row 1) and the field.
 """
@@ -28,7 +28,7 @@ from __future__ import annotations
 import csv
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Final
+from typing import Any, Final
 
 import numpy as np
 import pyarrow as pa
@@ -36,9 +36,11 @@ import pyarrow.compute as pc
 import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 
-from ust_bench.data.spec import ARGOVERSE1, ARGOVERSE2, AV1_RAW_TYPE, DatasetSpec
+from ust_bench.data.files import discover_files, file_level_split
+from ust_bench.data.spec import DatasetSpec
 from ust_bench.data.windows import Recording
-from ust_bench.errors import InputError, first_duplicate
+from ust_bench.datasets.argoverse.spec import ARGOVERSE1, ARGOVERSE2, AV1_RAW_TYPE
+from ust_bench.errors import InputError, SkipRecording, first_duplicate
 
 # ----------------------------------------------------------------------------------------------------------------
 # Dataset facts
@@ -59,20 +61,6 @@ AV2_OBJECT_TYPES: Final[dict[str, int]] = {
 }
 # ----------------------------------------------------------------------------------------------------------------
 # Errors and side information
-
-
-class SkipSequence(Exception):  # noqa: N818 - it is a control-flow signal, not an error
-    """A well-formed sequence that yields no sample; the converter counts it in its manifest.
-
-    Args:
-        path: the raw file.
-        reason: short machine-friendly reason, e.g. ``"no AGENT track"``.
-    """
-
-    def __init__(self, path: str | Path, reason: str) -> None:
-        self.path = Path(path)
-        self.reason = reason
-        super().__init__(f"{self.path}: skipped: {reason}")
 
 
 @dataclass(frozen=True)
@@ -179,7 +167,7 @@ def read_av1_csv(path: str | Path, spec: DatasetSpec = ARGOVERSE1) -> tuple[Reco
     Raises:
         InputError: missing column, empty file, non-numeric/NaN/inf value, unknown OBJECT_TYPE, several cities,
             duplicate (TIMESTAMP, TRACK_ID) rows, or several tracks labelled AGENT.
-        SkipSequence: no AGENT track, or an AGENT observed at fewer than ``hist_steps`` of the first
+        SkipRecording: no AGENT track, or an AGENT observed at fewer than ``hist_steps`` of the first
             ``hist_steps`` timestamps.
     """
     path = Path(path)
@@ -239,7 +227,7 @@ def read_av1_csv(path: str | Path, spec: DatasetSpec = ARGOVERSE1) -> tuple[Reco
     agent_code = role_names.index("AGENT") if "AGENT" in role_names else -1
     is_agent = role == agent_code
     if not is_agent.any():
-        raise SkipSequence(path, "no AGENT track")
+        raise SkipRecording("no AGENT track", path)
     agent_tracks = np.unique(track[is_agent])
     if len(agent_tracks) > 1:
         r = int(np.flatnonzero(is_agent & (track != track[np.argmax(is_agent)]))[0])
@@ -248,7 +236,7 @@ def read_av1_csv(path: str | Path, spec: DatasetSpec = ARGOVERSE1) -> tuple[Reco
     th = spec.hist_steps
     observed = int(np.count_nonzero((track == agent) & (step < th)))
     if observed < th:
-        raise SkipSequence(path, f"AGENT observed at {observed} of the first {th} steps")
+        raise SkipRecording(f"AGENT observed at {observed} of the first {th} steps", path)
 
     rec = Recording(
         name=path.stem,
@@ -319,7 +307,7 @@ def read_av2_scenario(path: str | Path, spec: DatasetSpec = ARGOVERSE2) -> tuple
     Raises:
         InputError: unreadable file, missing column or wrong column type, empty table, null/NaN value, unknown
             object_type, several scenarios in one file, or a duplicate (timestep, track_id) row.
-        SkipSequence: the focal track has no rows, or fewer than ``hist_steps`` observed steps.
+        SkipRecording: the focal track has no rows, or fewer than ``hist_steps`` observed steps.
     """
     path = Path(path)
     try:
@@ -373,12 +361,12 @@ def read_av2_scenario(path: str | Path, spec: DatasetSpec = ARGOVERSE2) -> tuple
 
     focal_id = table.column("focal_track_id")[0].as_py()
     if focal_id not in track_ids:
-        raise SkipSequence(path, f"focal track {focal_id} has no rows")
+        raise SkipRecording(f"focal track {focal_id} has no rows", path)
     focal = track_ids.index(focal_id)
     th = spec.hist_steps
     observed = int(np.count_nonzero((track == focal) & (step < th)))
     if observed < th:
-        raise SkipSequence(path, f"focal track observed at {observed} of the first {th} steps")
+        raise SkipRecording(f"focal track observed at {observed} of the first {th} steps", path)
     start = table.column("start_timestamp")[0].as_py()
     uniq_steps = np.unique(step)
     rec = Recording(
@@ -420,3 +408,45 @@ def av2_map_path(scenario_path: str | Path) -> Path:
     p = Path(scenario_path)
     sid = p.stem.removeprefix("scenario_")
     return p.with_name(f"log_map_archive_{sid}.json")
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# The registry entry's reader functions
+
+
+def discover_av1(raw: Any) -> list[Path]:
+    """Argoverse 1 sequence CSVs under ``--raw``."""
+    return discover_files(raw, "*.csv", "Argoverse 1 CSV")
+
+
+def discover_av2(raw: Any) -> list[Path]:
+    """Argoverse 2 ``scenario_*.parquet`` files under ``--raw``."""
+    return discover_files(raw, "scenario_*.parquet", "Argoverse 2 scenario")
+
+
+def _sequence_key(p: Path) -> tuple[int, str]:
+    return (int(p.stem), p.name) if p.stem.isdigit() else (1 << 62, p.name)
+
+
+def split_files(files: list[Path]) -> dict[str, list[Path]]:
+    """The file-level split (:func:`~ust_bench.data.files.file_level_split`), sequences sorted by numeric id.
+
+    The official train/val/test archives are already separate; this split is for a directory of one archive (such
+    as the 200 sample CSVs here), so a user can train and validate without another download.
+    """
+    return file_level_split(files, key=_sequence_key)
+
+
+def read_av1(path: Path) -> list[Recording]:
+    """One AV1 sequence as a recording whose ``map_key`` is its city (may raise ``SkipRecording``)."""
+    rec, info = read_av1_csv(path)
+    rec.map_key = info.city
+    return [rec]
+
+
+def read_av2(path: Path) -> list[Recording]:
+    """One AV2 scenario as a recording whose ``map_key`` is its log map's path, if present."""
+    rec, _ = read_av2_scenario(path)
+    map_file = av2_map_path(path)
+    rec.map_key = str(map_file) if map_file.is_file() else None
+    return [rec]

@@ -1,6 +1,6 @@
 """Lane-box windowing for NGSIM: the conv-social-pooling sample rule with UST's point context (paper IV-A, "NGSIM").
 
-Input is a :class:`~ust_bench.data.ngsim.LaneRecording` (one file, split and 5 Hz parity stream; rows sorted by
+Input is a :class:`~.reader.HighwayRecording` (one file, split and 5 Hz parity stream; rows sorted by
 (segment, step)); output is the same :class:`~ust_bench.data.windows.SampleArrays` that the generic windowing
 produces, so shards, collation and models are shared. Conventions, with the generic ones kept where they apply:
 
@@ -23,11 +23,11 @@ produces, so shards, collation and models are shared. Conventions, with the gene
   same segment is in the window, else forward (never from the future), else ``has_vel = 0``.
 
 Speed: all targets of a batch are windowed at once. Rows are sorted once by a composite key of (step, lane,
-Local_Y) (:func:`build_lane_index`); each target's 16 x 3 (step, lane) boxes are then two ``searchsorted`` calls
+Local_Y) (:func:`build_highway_index`); each target's 16 x 3 (step, lane) boxes are then two ``searchsorted`` calls
 each, and all points are one gather from a per-row feature table. No per-sample Python. Materialising every sample
 is bound by memory traffic, not by the search: a busy NGSIM-like file has ~110 context points per sample (UST), i.e.
 ~3.5 KB of float32 points per raw row. So training keeps the recording and its index and cuts each batch with
-``window_lane_recording(rec, rows=batch_rows, index=index)`` (:mod:`ust_bench.data.lane_shards`), which gives the
+``window_highway_recording(rec, rows=batch_rows, index=index)`` (:mod:`ust_bench.datasets.ngsim.store`), which gives the
 same samples (tested).
 """
 
@@ -37,10 +37,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ust_bench.data.ngsim import FEET_TO_M, LaneRecording
 from ust_bench.data.schema import F_HAS_VEL, F_IS_TARGET, F_T, F_TYPE, F_VX, F_VY, F_X, F_Y, NUM_POINT_FIELDS
-from ust_bench.data.spec import NGSIM, DatasetSpec
+from ust_bench.data.spec import DatasetSpec
 from ust_bench.data.windows import SampleArrays, _type_code_lut
+from ust_bench.datasets.ngsim.reader import HighwayRecording
+from ust_bench.datasets.ngsim.spec import CONTEXT_FT, FEET_TO_M, NGSIM
 
 # Velocity variants of a point, by its slot in the history window (see module docstring).
 _V_INNER, _V_FIRST, _V_LAST = 0, 1, 2
@@ -53,7 +54,7 @@ _SEARCH_EPS = 1e-6
 
 
 @dataclass(frozen=True)
-class LaneWindowParams:
+class HighwayWindowParams:
     """Context parameters of the NGSIM windowing; their hash can key a shard cache.
 
     Attributes:
@@ -64,7 +65,7 @@ class LaneWindowParams:
         batch_size: targets windowed at once; bounds the temporaries (about 200 points per target).
     """
 
-    context_range_ft: float = 90.0
+    context_range_ft: float = CONTEXT_FT
     lane_offset: int = 1
     min_future: int | None = None
     batch_size: int = 4096
@@ -76,12 +77,12 @@ class LaneWindowParams:
 
 
 #: UST's context (paper Table III "UST") and its doubled range ("UST-180").
-UST_CONTEXT = LaneWindowParams(context_range_ft=90.0)
-UST180_CONTEXT = LaneWindowParams(context_range_ft=180.0)
+UST_CONTEXT = HighwayWindowParams(context_range_ft=CONTEXT_FT)
+UST180_CONTEXT = HighwayWindowParams(context_range_ft=180.0)
 
 
 @dataclass
-class LaneIndex:
+class HighwayIndex:
     """Rows of one recording sorted for the context search, with their point features. Build once per recording.
 
     Attributes:
@@ -118,7 +119,7 @@ class LaneIndex:
         return ((step - self.step_min) * self.lane_slots + slot) * self.width
 
 
-def build_lane_index(rec: LaneRecording, spec: DatasetSpec = NGSIM) -> LaneIndex:
+def build_highway_index(rec: HighwayRecording, spec: DatasetSpec = NGSIM) -> HighwayIndex:
     """Sort a recording's rows for the context search and precompute per-row point features.
 
     Args:
@@ -177,7 +178,7 @@ def build_lane_index(rec: LaneRecording, spec: DatasetSpec = NGSIM) -> LaneIndex
     features[_V_FIRST, :, F_HAS_VEL] = nb
     features[_V_LAST, :, F_VX : F_VY + 1] = vb
     features[_V_LAST, :, F_HAS_VEL] = pb
-    return LaneIndex(
+    return HighwayIndex(
         order=order,
         inverse=inverse,
         key=key[order],
@@ -200,7 +201,7 @@ def _concat_ranges(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     return np.arange(total, dtype=np.int64) + np.repeat(lo - first, cnt)
 
 
-def _trim_exact(index: LaneIndex, lo: np.ndarray, hi: np.ndarray, y0: np.ndarray, rng: float) -> None:
+def _trim_exact(index: HighwayIndex, lo: np.ndarray, hi: np.ndarray, y0: np.ndarray, rng: float) -> None:
     """Shrink candidate ranges in place until both ends satisfy the exact test ``|y - y0| < rng``.
 
     The key search is padded by ``_SEARCH_EPS``, so the ranges contain every point of the box; within a (step, lane)
@@ -220,11 +221,11 @@ def _trim_exact(index: LaneIndex, lo: np.ndarray, hi: np.ndarray, y0: np.ndarray
 
 
 def _window_batch(
-    rec: LaneRecording,
-    index: LaneIndex,
+    rec: HighwayRecording,
+    index: HighwayIndex,
     tgt: np.ndarray,
     spec: DatasetSpec,
-    params: LaneWindowParams,
+    params: HighwayWindowParams,
     out: SampleArrays,
 ) -> None:
     th, tf = spec.hist_steps, spec.fut_steps
@@ -305,10 +306,10 @@ def _window_batch(
     out.fut_mask.append(fm)
 
 
-def lane_targets(
-    rec: LaneRecording,
+def highway_targets(
+    rec: HighwayRecording,
     spec: DatasetSpec = NGSIM,
-    params: LaneWindowParams = UST_CONTEXT,
+    params: HighwayWindowParams = UST_CONTEXT,
     rows: np.ndarray | None = None,
 ) -> np.ndarray:
     """The target rows of a recording: rows flagged ``sample`` (or ``rows``) with at least ``min_future`` valid
@@ -334,23 +335,23 @@ def lane_targets(
     return tgt
 
 
-def window_lane_recording(
-    rec: LaneRecording,
+def window_highway_recording(
+    rec: HighwayRecording,
     spec: DatasetSpec = NGSIM,
-    params: LaneWindowParams = UST_CONTEXT,
+    params: HighwayWindowParams = UST_CONTEXT,
     *,
     rows: np.ndarray | None = None,
-    index: LaneIndex | None = None,
+    index: HighwayIndex | None = None,
 ) -> SampleArrays:
     """Cut one NGSIM parity-stream recording into point-set samples.
 
     Args:
-        rec: the recording (from :func:`ust_bench.data.ngsim.iter_recordings`).
+        rec: the recording (from :func:`ust_bench.datasets.ngsim.reader.iter_recordings`).
         spec: dataset facts (history/future steps, type map, min_future).
         params: context parameters (:data:`UST_CONTEXT` or :data:`UST180_CONTEXT`).
         rows: target rows of ``rec`` to window, ascending; None takes every row flagged ``sample``. Passing a
             subset (e.g. one batch) gives the same samples as windowing everything and selecting them.
-        index: a prebuilt :func:`build_lane_index` of ``rec`` (e.g. when windowing it batch by batch).
+        index: a prebuilt :func:`build_highway_index` of ``rec`` (e.g. when windowing it batch by batch).
 
     Returns:
         The samples in row order (segment, step), with fields as the generic windowing.
@@ -360,11 +361,11 @@ def window_lane_recording(
         return out
     if not 0 < params.context_range < _KEY_PAD:
         raise ValueError(f"context range must be in (0, {_KEY_PAD}) m, got {params.context_range}")
-    tgt = lane_targets(rec, spec, params, rows)
+    tgt = highway_targets(rec, spec, params, rows)
     if len(tgt) == 0:
         return out
     if index is None:
-        index = build_lane_index(rec, spec)
+        index = build_highway_index(rec, spec)
     for b in range(0, len(tgt), params.batch_size):
         _window_batch(rec, index, tgt[b : b + params.batch_size], spec, params, out)
     return out

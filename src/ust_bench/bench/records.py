@@ -1,0 +1,119 @@
+"""Result records: one JSON object per line in ``results/<dataset>.jsonl``, written by ``eval``, read by ``table``.
+
+A record is built in one place (:func:`make_record`) for every writer (``eval``, ``demo``), and metric values are
+shaped for ``--json`` in one place (:func:`shape_metrics`).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+from ust_bench import paths
+from ust_bench.data.spec import DatasetSpec
+
+
+def results_file(dataset: str, root: Path | None = None) -> Path:
+    return (root or paths.results_root()) / f"{dataset}.jsonl"
+
+
+def append_record(record: dict[str, Any], root: Path | None = None) -> dict[str, Any]:
+    """Append one record (with a timestamp) as a single ``write`` of one line, so concurrent appends stay whole.
+
+    Returns:
+        The record as written (with its ``date``).
+    """
+    record = {"date": time.strftime("%Y-%m-%d %H:%M"), **record}
+    path = results_file(record["dataset"], root)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    line = (json.dumps(record, sort_keys=True) + "\n").encode()
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+    try:
+        os.write(fd, line)
+    finally:
+        os.close(fd)
+    return record
+
+
+def read_records(dataset: str, root: Path | None = None) -> list[dict[str, Any]]:
+    """All records of a dataset, oldest first; a corrupt line is reported with its number."""
+    path = results_file(dataset, root)
+    if not path.is_file():
+        return []
+    out = []
+    for i, line in enumerate(path.read_text().splitlines(), start=1):
+        if line.strip():
+            try:
+                out.append(json.loads(line))
+            except json.JSONDecodeError as e:
+                raise ValueError(f"{path}:{i}: not a JSON record ({e.msg})") from None
+    return out
+
+
+def make_record(
+    dataset: str,
+    model: str,
+    split: str,
+    data: str,
+    data_label: str,
+    metrics: dict[str, Any],
+    count: int,
+    info: dict[str, Any],
+    **extra: Any,
+) -> dict[str, Any]:
+    """One result record.
+
+    Args:
+        dataset: registry name (the records file).
+        model: the table row's name (``load_predictor``'s display name).
+        split: the split scored (``val``, ``test``, ...).
+        data: the full data identity (raw paths or prepared directory).
+        data_label: a short form of it for tables.
+        metrics: metric name -> value (lists for per-step metrics).
+        count: samples scored.
+        info: the model's description (checkpoint and hyper-parameters, or the baseline's name).
+        **extra: further fields (e.g. seconds).
+    """
+    return {
+        "dataset": dataset,
+        "model": model,
+        "split": split,
+        "data": data,
+        "data_label": data_label,
+        "metrics": metrics,
+        "count": count,
+        **info,
+        **extra,
+    }
+
+
+def shape_metrics(values: dict[str, Any], spec: DatasetSpec) -> dict[str, Any]:
+    """Lower-case keys as ``score --json`` prints them: per-class ADE/FDE grouped (ApolloScape), ``k`` beside the
+    best-of-K metrics (Argoverse), RMSE at whole seconds (NGSIM)."""
+    from ust_bench.metrics import DEFAULT_K
+
+    shaped: dict[str, Any] = {}
+    values = dict(values)
+    if "rmse" in values:
+        per_step = values.pop("rmse")
+        secs = {round((i + 1) * spec.dt, 6): v for i, v in enumerate(per_step)}
+        shaped["rmse"] = {f"{int(s)}s": v for s, v in secs.items() if float(s).is_integer()}
+    if any(k.startswith("min_") or k == "miss_rate" for k in values):
+        shaped["k"] = DEFAULT_K
+    for k, v in values.items():
+        for prefix in ("ade_", "fde_"):
+            if k.startswith(prefix):
+                group = shaped.setdefault(prefix[:-1], {})
+                if not isinstance(group, dict):  # plain "ade" was asked for too
+                    group = shaped[prefix[:-1]] = {"all": group}
+                group[k[len(prefix) :]] = v
+                break
+        else:
+            if isinstance(shaped.get(k), dict):
+                shaped[k]["all"] = v
+            else:
+                shaped[k] = v
+    return shaped

@@ -1,0 +1,189 @@
+"""What a dataset offers the generic pipeline: one small :class:`DatasetEntry` per dataset, composed of parts.
+
+Each dataset package (``ust_bench.datasets.<name>``) builds its entry from its own reader, prepared store and
+leaderboard, and ``ust_bench.datasets.DATASETS`` maps names to entries. Generic code (the DataModule, the bench
+library, the CLI) only ever talks to these parts, so it imports no dataset package and knows no raw format; adding
+a dataset is one new folder and one registry line.
+
+This module imports nothing heavy (no torch, numpy or pyarrow): the CLI builds its Enums from the registry at
+start-up.
+"""
+
+from __future__ import annotations
+
+import importlib
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from ust_bench.data.spec import DatasetSpec
+
+if TYPE_CHECKING:  # annotations only: importing these pulls in numpy, pyarrow and torch
+    from rich.table import Table
+    from torch.utils.data import Dataset
+
+    from ust_bench.data.windows import Recording
+
+
+@dataclass(frozen=True)
+class Lazy:
+    """A function of ``module`` that is imported on its first call, so building an entry imports nothing heavy
+    (a class rather than a closure, so entries pickle into ``ddp_spawn`` workers).
+
+    Attributes:
+        module: dotted module path, e.g. ``"ust_bench.datasets.apolloscape.reader"``.
+        name: the function's name in it.
+    """
+
+    module: str
+    name: str
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        return getattr(importlib.import_module(self.module), self.name)(*args, **kwargs)
+
+
+#: A progress callback: called once per raw file (or archive member) done.
+Progress = Callable[[Path], None]
+#: A prepare result: (directory, manifest, reused).
+Prepared = tuple[Path, dict[str, Any], bool]
+
+
+@dataclass(frozen=True)
+class Reader:
+    """A raw format: how to find its files, split them, and read one.
+
+    Attributes:
+        discover: ``--raw`` (a directory, an archive, a file or a list of them) -> the raw sources, sorted.
+        split_files: raw sources -> split name -> sources (the dataset's split rule, defined once).
+        read: one raw source -> its recordings (for point-set shards); None when the dataset's store reads the
+            files itself (NGSIM's lazily cut store).
+    """
+
+    discover: Callable[[Any], list[Path]]
+    split_files: Callable[[list[Path]], dict[str, list[Path]]]
+    read: Callable[[Path], Sequence[Recording]] | None = None
+
+
+class PreparedStore(ABC):
+    """A dataset's prepared form: how raw sources become a cached directory, and how a split of it is opened.
+
+    Two implementations: :class:`ust_bench.data.store.PointSetStore` (parquet point-set shards, every dataset with
+    fixed point sets) and NGSIM's lazily cut store (``ust_bench.datasets.ngsim.store``), whose point sets are cut
+    per batch with the context box of train/eval.
+    """
+
+    #: ``manifest["layout"]``: "point-sets" or the lazily cut form's name.
+    layout: str = "point-sets"
+    #: What ``points/sample`` means in a prepare summary when point sets are not stored.
+    stores_points: bool = True
+    #: The unit of ``--context-range`` for this store ("m", or "ft" for NGSIM's protocol).
+    context_unit: str = "m"
+
+    @abstractmethod
+    def params(self, spec: DatasetSpec, context_range: float | None, align_heading: bool) -> Any:
+        """Windowing parameters from the CLI's options (``context_range`` in ``context_unit``; None: default)."""
+
+    @abstractmethod
+    def context_option(self, params: Any) -> float:
+        """The context range of ``params`` as :meth:`params` takes it back (recorded in checkpoints)."""
+
+    @abstractmethod
+    def default_context(self, spec: DatasetSpec) -> float:
+        """The default context range, in ``context_unit``."""
+
+    def align_heading(self, params: Any) -> bool:
+        """Whether ``params`` rotate samples to the target heading (recorded in checkpoints)."""
+        return bool(getattr(params, "align_heading", False))
+
+    @abstractmethod
+    def directory(
+        self, cache_root: Path, spec: DatasetSpec, params: Any, splits: dict[str, list[Path]], extra: dict[str, Any]
+    ) -> Path:
+        """The deterministic cache directory of these sources and parameters (without preparing)."""
+
+    @abstractmethod
+    def prepare(
+        self,
+        spec: DatasetSpec,
+        reader: Reader,
+        splits: dict[str, list[Path]],
+        cache_root: Path,
+        params: Any,
+        *,
+        progress: Progress | None = None,
+        extra: dict[str, Any] | None = None,
+        lanes: Callable[..., Any] | None = None,
+    ) -> Prepared:
+        """Convert (or find cached) the sources; returns (directory, manifest, reused)."""
+
+    @abstractmethod
+    def open(
+        self, directory: Path, names: list[str], params: Any, spec: DatasetSpec, *, augment: bool, seed: int
+    ) -> Dataset:
+        """The prepared splits ``names`` of ``directory`` as one torch Dataset (batches from ``__getitems__``)."""
+
+    def prediction_params(self, params: Any) -> Any:
+        """The parameters that window raw *input* files (targets without a future kept); default: unchanged."""
+        return params
+
+
+@dataclass(frozen=True)
+class Maps:
+    """A dataset's lane maps (Argoverse): where they come from and the prepare hook that turns them into lanes.
+
+    Attributes:
+        needs_dir: maps come from ``--map-dir`` (Argoverse 1); False when every scenario ships its own (AV2).
+        map_path: (recording, map_dir or None) -> the recording's map file, or None.
+        hook: (spec, lane params, map_path of one recording) -> the ``prepare`` lane hook.
+    """
+
+    needs_dir: bool
+    map_path: Callable[[Recording, Path | None], Path | None]
+    hook: Callable[..., Callable[..., Any]]
+
+
+@dataclass(frozen=True)
+class Leaderboard:
+    """A dataset's official evaluation: the submission files, the file scorer, and the paper table it feeds.
+
+    Attributes:
+        table: records -> the paper's table (published rows beside ours), a rich Table.
+        write_submission: (world [N, K, Tf, 2], prob [N, K], meta, spec, out_dir) -> written paths; None when the
+            dataset has no submission format.
+        score: the official file scorer, called with the ``score`` command's options; None when there is none.
+        score_options: which of the ``score`` command's options it takes (for a clear error when one is missing).
+        render_scores: scores -> a rich Table, as ``score`` prints them.
+    """
+
+    table: Callable[[list[dict[str, Any]]], Table]
+    write_submission: Callable[..., list[Path]] | None = None
+    score: Callable[..., dict[str, Any]] | None = None
+    score_options: tuple[str, ...] = ()
+    render_scores: Callable[[dict[str, Any], dict[str, Any]], Table] | None = None
+
+
+@dataclass(frozen=True)
+class DatasetEntry:
+    """One dataset: its facts and the parts the generic pipeline drives.
+
+    Attributes:
+        spec: the dataset's facts (lengths, rates, metrics).
+        reader: its raw format.
+        store: its prepared form.
+        leaderboard: its official evaluation, or None.
+        maps: its lane maps, or None.
+        display: a one-line description (``--help`` and docs).
+    """
+
+    spec: DatasetSpec
+    reader: Reader
+    store: PreparedStore
+    leaderboard: Leaderboard | None = None
+    maps: Maps | None = None
+    display: str = field(default="")
+
+    @property
+    def name(self) -> str:
+        return self.spec.name

@@ -1,0 +1,76 @@
+"""The point-set store: every dataset whose point sets are fixed at prepare time (ApolloScape, Argoverse).
+
+Raw sources -> :func:`ust_bench.data.shards.prepare` (parquet point-set shards, cached and atomic) ->
+:class:`ust_bench.data.dataset.PointSetDataset`. The interface it implements is
+:class:`ust_bench.data.entry.PreparedStore`; NGSIM's lazily cut store implements the same one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from ust_bench.data.entry import Prepared, PreparedStore, Progress, Reader
+from ust_bench.data.spec import DatasetSpec
+
+
+class PointSetStore(PreparedStore):
+    """Parquet point-set shards (``data/shards.py``), windowed with :class:`~ust_bench.data.windows.WindowParams`."""
+
+    layout = "point-sets"
+
+    def params(self, spec: DatasetSpec, context_range: float | None, align_heading: bool) -> Any:
+        from ust_bench.data.windows import WindowParams
+
+        return WindowParams(
+            context_range=spec.context_range if context_range is None else context_range,
+            align_heading=align_heading,
+        )
+
+    def context_option(self, params: Any) -> float:
+        return float(params.context_range)
+
+    def default_context(self, spec: DatasetSpec) -> float:
+        return float(spec.context_range)
+
+    def directory(
+        self, cache_root: Path, spec: DatasetSpec, params: Any, splits: dict[str, list[Path]], extra: dict[str, Any]
+    ) -> Path:
+        from ust_bench.data.shards import cache_dir, cache_key
+
+        return cache_dir(cache_root, spec, cache_key(spec, params, splits, extra))
+
+    def prepare(
+        self,
+        spec: DatasetSpec,
+        reader: Reader,
+        splits: dict[str, list[Path]],
+        cache_root: Path,
+        params: Any,
+        *,
+        progress: Progress | None = None,
+        extra: dict[str, Any] | None = None,
+        lanes: Any = None,
+    ) -> Prepared:
+        from ust_bench.data.shards import prepare
+
+        if reader.read is None:
+            raise TypeError(f"{spec.name}: a point-set store needs a reader with a read function")
+        return prepare(spec, reader.read, splits, cache_root, params, progress=progress, extra=extra, lanes=lanes)
+
+    def open(self, directory: Path, names: list[str], params: Any, spec: DatasetSpec, *, augment: bool, seed: int):
+        from ust_bench.data.dataset import PointSetDataset
+        from ust_bench.data.shards import concat_splits, read_split
+
+        if len(names) == 1:
+            return PointSetDataset(directory / names[0], augment_rotation=augment, seed=seed)
+        return PointSetDataset(concat_splits([read_split(directory / s) for s in names]))
+
+    def prediction_params(self, params: Any) -> Any:
+        """Test input keeps targets without a future, and histories need not span the whole window."""
+        return replace(params, min_future=0, full_history_span=False)
+
+
+#: The one instance every point-set dataset shares.
+POINT_SETS = PointSetStore()

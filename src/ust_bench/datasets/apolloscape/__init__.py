@@ -1,0 +1,37 @@
+"""ApolloScape trajectory (paper Table I): 2 Hz, 6 observed + 6 future frames, a file-level train/val split.
+
+Everything that knows ApolloScape's formats lives in this folder: ``reader.py`` (the 10-column training and test
+input files), ``synthetic.py`` (the embedded default's writer), ``leaderboard.py`` (the official evaluator's file
+scorer, the submission writer and the paper's Table I). This module builds the registry entry and imports nothing
+heavy (the parts are imported when first called), so the CLI starts fast.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from ust_bench.data.entry import DatasetEntry, Lazy, Leaderboard, Reader
+from ust_bench.data.store import POINT_SETS
+from ust_bench.datasets.apolloscape.spec import APOLLOSCAPE
+
+_READER = "ust_bench.datasets.apolloscape.reader"
+_BOARD = "ust_bench.datasets.apolloscape.leaderboard"
+
+
+def _score(options: dict[str, Any]) -> dict[str, Any]:
+    return Lazy(_BOARD, "score_apolloscape")(options["result"], options["gt"], options["considered"])
+
+
+ENTRY = DatasetEntry(
+    spec=APOLLOSCAPE,
+    reader=Reader(Lazy(_READER, "discover"), Lazy(_READER, "split_files"), Lazy(_READER, "read")),
+    store=POINT_SETS,
+    leaderboard=Leaderboard(
+        table=Lazy(_BOARD, "apolloscape_table"),
+        write_submission=Lazy(_BOARD, "write_submission"),
+        score=_score,
+        score_options=("result", "gt", "considered"),
+        render_scores=Lazy(_BOARD, "render_scores"),
+    ),
+    display="ApolloScape trajectory: 2 Hz, 3 s observed, 3 s predicted, typed agents (Table I)",
+)

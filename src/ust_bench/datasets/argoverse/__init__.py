@@ -1,0 +1,65 @@
+"""Argoverse 1 and 2 motion forecasting (paper Tables II and IV, Fig. 6): one window per sequence, the AGENT (AV1)
+or focal (AV2) track as target, candidate centerlines from the lane maps.
+
+Everything that knows Argoverse's formats lives in this folder: ``reader.py`` (AV1 CSVs, AV2 scenario parquet),
+``maps.py`` (AV1 vector-map XML, AV2 log-map JSON, the candidate search), ``centerlines.py`` (the lane-table rows),
+``synthetic.py`` (the embedded default's writer) and ``leaderboard.py`` (the argoverse-api metric on prediction
+files, the submission writer and Table II). This module builds the two registry entries and imports nothing heavy.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from ust_bench.data.entry import DatasetEntry, Lazy, Leaderboard, Maps, Reader
+from ust_bench.data.store import POINT_SETS
+from ust_bench.datasets.argoverse.spec import ARGOVERSE1, ARGOVERSE2
+
+_READER = "ust_bench.datasets.argoverse.reader"
+_BOARD = "ust_bench.datasets.argoverse.leaderboard"
+_HOOK = Lazy("ust_bench.datasets.argoverse.centerlines", "lane_provider")
+
+
+def _av1_map_path(rec: Any, map_dir: Path | None) -> Path | None:
+    """AV1: ``pruned_argoverse_<CITY>_<id>_vector_map.xml`` under ``--map-dir``, by the sequence's city."""
+    if map_dir is None or rec.map_key is None:
+        return None
+    path = map_dir / Lazy("ust_bench.datasets.argoverse.maps", "av1_vector_map_name")(rec.map_key)
+    return path if path.is_file() else None
+
+
+def _av2_map_path(rec: Any, map_dir: Path | None) -> Path | None:
+    """AV2: the scenario's own ``log_map_archive_*.json`` (the reader records its path)."""
+    return Path(rec.map_key) if rec.map_key else None
+
+
+def _score(options: dict[str, Any]) -> dict[str, Any]:
+    return Lazy(_BOARD, "score_argoverse")(options["pred"], options["gt"], k=options["k"])
+
+
+_LEADERBOARD = Leaderboard(
+    table=Lazy(_BOARD, "argoverse_table"),
+    write_submission=Lazy(_BOARD, "write_submission"),
+    score=_score,
+    score_options=("pred", "gt"),
+    render_scores=Lazy(_BOARD, "render_scores"),
+)
+
+ENTRY = DatasetEntry(
+    spec=ARGOVERSE1,
+    reader=Reader(Lazy(_READER, "discover_av1"), Lazy(_READER, "split_files"), Lazy(_READER, "read_av1")),
+    store=POINT_SETS,
+    leaderboard=_LEADERBOARD,
+    maps=Maps(needs_dir=True, map_path=_av1_map_path, hook=_HOOK),
+    display="Argoverse 1 forecasting: 10 Hz, 2 s observed, 3 s predicted, the AGENT track (Table II)",
+)
+
+ENTRY_AV2 = DatasetEntry(
+    spec=ARGOVERSE2,
+    reader=Reader(Lazy(_READER, "discover_av2"), Lazy(_READER, "split_files"), Lazy(_READER, "read_av2")),
+    store=POINT_SETS,
+    leaderboard=Leaderboard(table=Lazy(_BOARD, "argoverse_table"), write_submission=Lazy(_BOARD, "write_submission")),
+    maps=Maps(needs_dir=False, map_path=_av2_map_path, hook=_HOOK),
+    display="Argoverse 2 motion forecasting: 10 Hz, 5 s observed, 6 s predicted, the focal track, log maps",
+)

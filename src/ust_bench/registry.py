@@ -1,0 +1,52 @@
+"""The names of the model-side registries, importable without torch: the CLI builds its Enums from these at start-up.
+
+Each registry keeps one home: the names (and where each class lives) are here, and the registries of classes
+(``models.decoders.DECODERS``, ``models.baselines.BASELINES``, ``metrics.METRICS``) are resolved from them, so the CLI
+cannot drift from the code. Dataset names come from ``ust_bench.datasets.DATASETS``, which is light too.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any, Final
+
+from ust_bench.data.spec import METRIC_CLASSES
+
+#: Decoder name -> "module:Class" (paper section III-C; the contract is ``models/decoders/base.py``).
+DECODERS: Final[dict[str, str]] = {
+    "lstm": "ust_bench.models.decoders.lstm:LSTMDecoder",  # deterministic, K = 1, masked L2
+    "variety": "ust_bench.models.decoders.variety:VarietyDecoder",  # noise-injected, K samples, best-of-K loss
+    "centerline": "ust_bench.models.decoders.centerline:CenterlineDecoder",  # one mode per candidate centerline
+}
+
+#: Baseline name -> ("module:Class", trainable).
+BASELINES: Final[dict[str, tuple[str, bool]]] = {
+    "cv": ("ust_bench.models.baselines:ConstantVelocity", False),  # last two observed points; the default CV
+    "cv_kf": ("ust_bench.models.baselines:KalmanCV", False),  # the paper's Kalman reading, untuned noise
+    "lstm": ("ust_bench.models.baselines:HistoryLSTM", True),  # no social context
+    "nn_map": ("ust_bench.models.map_baselines:NNMap", False),  # k-NN in the centerlines' frames (needs fit)
+    "lstm_map": ("ust_bench.models.map_baselines:LSTMMap", True),  # history-only LSTM in the centerlines' frames
+}
+
+#: Networks the LightningModule trains: UST itself, or a trainable baseline.
+NETWORKS: Final[tuple[str, ...]] = ("ust", *(k for k, (_, trainable) in BASELINES.items() if trainable))
+
+#: Metric names of ``metrics.METRICS`` (each maps to one torchmetrics factory there).
+METRICS: Final[tuple[str, ...]] = (
+    "ade",
+    "fde",
+    *(f"ade_{c}" for c in METRIC_CLASSES),
+    *(f"fde_{c}" for c in METRIC_CLASSES),
+    "wsade",
+    "wsfde",
+    "min_ade",
+    "min_fde",
+    "miss_rate",
+    "rmse",
+)
+
+
+def resolve(path: str) -> Any:
+    """Import ``"module:attr"`` and return the attribute."""
+    module, _, attr = path.partition(":")
+    return getattr(importlib.import_module(module), attr)
