@@ -2,7 +2,7 @@
 
 Issue 5 targets >= 500k rows/s for parsing plus windowing on 2 cores (the 1.5 GB US-101 + I-80 set in under a
 minute; conv-social-pooling's MATLAB preprocessing takes users about 36 hours). No raw NGSIM file exists here, so
-the input is a synthetic highway in the raw format (``synthetic_highway.write_ngsim``), written once by a child
+the input is a synthetic highway in the raw format (``datasets.ngsim.synthetic.write_ngsim``), written once by a child
 process so that the simulation's memory counts nowhere. Two layouts of the same rows are timed: ``single``
 (one space between columns, what our generator writes) and ``padded`` (runs of spaces and indented lines, as
 NGSIM's own text files are), since whitespace normalisation is a real part of the cost.

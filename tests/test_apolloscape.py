@@ -1,7 +1,7 @@
-"""The ApolloScape reader and split (``data/apolloscape.py``; format of ApolloScapeAuto/dataset-api
+"""The ApolloScape reader and split (``datasets/apolloscape/reader.py``; format of ApolloScapeAuto/dataset-api
 ``trajectory_prediction/readme.md``), on hand-written raw fixtures and on the real files in ``../shared/data``.
 
-The real-data sample counts are pinned to the independent prototype in ``../shared/EXPERIMENTS.md`` (same split,
+The real-data sample counts are pinned to an independent pre-project prototype's (same split,
 same windows, same targets): train 27,284 (vehicle 15,567, pedestrian 6,723, bicycle 4,994), val 5,712
 (3,019 / 1,703 / 990).
 """
@@ -160,7 +160,7 @@ def test_real_split_by_whole_file(real_prepared: tuple[Path, dict, dict[str, lis
     directory, m, splits = real_prepared
     names = sorted(p.name for ps in splits.values() for p in ps)
     assert [p.name for p in splits["val"]] == [n for i, n in enumerate(names) if i % 5 == 2]
-    # 11 files, not the "10 of the 53" that apolloscape.py and EXPERIMENTS.md say: indices 2, 7, ..., 52
+    # 11 files, not the "10 of the 53" that an earlier docstring said: indices 2, 7, ..., 52
     assert len(splits["val"]) == 11 and len(splits["train"]) == 42
     recs = {s: set(pq.read_table(directory / s, columns=["recording"]).column(0).to_pylist()) for s in ("train", "val")}
     assert not recs["train"] & recs["val"]

@@ -199,3 +199,35 @@ def test_datamodule_uses_the_isolated_cache_by_default(raw_dir: Path, isolated_h
     assert dm.dataset("train").augment_rotation and not dm.dataset("val").augment_rotation
     assert dm.params == WindowParams(context_range=APOLLOSCAPE.context_range)
     assert dm.entry is DATASETS["apolloscape"] and dm.spec is APOLLOSCAPE
+
+
+def test_raw_files_are_discovered_and_identified_once(raw_dir: Path, tmp_path: Path, monkeypatch) -> None:
+    """A command's datamodule discovers and stats (for the cache key) the raw files once, however often Lightning
+    calls prepare_data/setup and the runner asks for the directory."""
+    from ust_bench.data import shards
+
+    cache = tmp_path / "cache"
+    PointSetDataModule(DATASETS["apolloscape"], raw=raw_dir, cache_root=cache).prepare_data()  # a cache exists
+    identified: list[Path] = []
+    real_identity = shards.source_identity
+
+    def counting(files):  # a spy around the real function: the cache key still comes from it
+        files = list(files)
+        identified.extend(files)
+        return real_identity(files)
+
+    monkeypatch.setattr(shards, "source_identity", counting)
+    from ust_bench.datasets.apolloscape import reader
+
+    discovered: list[Path] = []
+    real_discover = reader.discover
+    monkeypatch.setattr(reader, "discover", lambda raw: discovered.append(raw) or real_discover(raw))
+    dm = PointSetDataModule(DATASETS["apolloscape"], raw=raw_dir, cache_root=cache)
+    directory, _, reused = dm.prepare()
+    assert reused
+    dm.prepare_data()  # what Trainer.fit calls
+    dm.setup("fit")
+    dm.setup("validate")
+    assert dm.resolve_dir() == directory
+    assert discovered == [raw_dir]  # discovered once
+    assert sorted(identified) == sorted(raw_dir.glob("*.txt"))  # each raw file stat-ed exactly once

@@ -1,4 +1,4 @@
-"""NGSIM reader (ngsim.py) and lane-box windowing (windows_lane.py): hand-written fixtures, brute-force references,
+"""NGSIM reader (datasets/ngsim/reader.py) and lane-box windowing (datasets/ngsim/highway.py): hand-written fixtures, brute-force references,
 the synthetic highway and the derived I-80 extract."""
 
 from __future__ import annotations

@@ -94,15 +94,14 @@ def prepare_with_progress(dm: Any, show: bool = False) -> tuple[Path, dict, bool
         show: also print the manifest summary.
     """
     t0 = time.perf_counter()
-    splits = dm.splits()
-    n_files = sum(len(v) for v in splits.values())
+    n_files = sum(len(v) for v in dm.splits().values())
     with _progress() as bar:
         task = bar.add_task(f"prepare {dm.spec.name}", total=n_files, file="")
 
         def tick(path: Path) -> None:
             bar.update(task, advance=1, file=path.name)
 
-        directory, manifest, reused = dm.run_prepare(splits, progress=tick)
+        directory, manifest, reused = dm.prepare(progress=tick)
         if reused:
             bar.update(task, completed=n_files, file="(cached)")
     seconds = time.perf_counter() - t0

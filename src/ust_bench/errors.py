@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
+if TYPE_CHECKING:  # numpy is imported where a reader needs it, not at CLI start-up
+    import numpy as np
 
 
 class InputError(ValueError):
@@ -39,6 +41,8 @@ def first_duplicate(key: np.ndarray) -> tuple[int, int] | None:
     Returns:
         (earlier row, later row) of that key in row order, or None when every key is unique.
     """
+    import numpy as np
+
     order = np.argsort(key, kind="stable")  # equal keys keep row order
     dup = np.flatnonzero(key[order][1:] == key[order][:-1])
     if not len(dup):

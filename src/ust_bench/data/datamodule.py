@@ -75,6 +75,8 @@ class PointSetDataModule(L.LightningDataModule):
         self.lane_params = lane_params or LaneParams()
         self._datasets: dict[str, Dataset] = {}
         self._splits: dict[str, list[Path]] | None = None
+        self._prepared: Path | None = None
+        self._dir: Path | None = None
         self.manifest: dict[str, Any] | None = None
 
     # --- conversion -------------------------------------------------------------------------------------
@@ -107,9 +109,12 @@ class PointSetDataModule(L.LightningDataModule):
         return maps.hook(self.spec, self.lane_params, lambda rec: maps.map_path(rec, map_dir))
 
     def resolve_dir(self) -> Path:
-        """The prepared directory: given, or the deterministic cache directory of ``raw`` and ``params``."""
+        """The prepared directory: given, prepared by this datamodule, or the deterministic cache directory of
+        ``raw`` and ``params`` (computed from the sources' identity, so only when not already known)."""
         if self.data_dir is not None:
             return self.data_dir
+        if self._prepared is not None:
+            return self._prepared
         return self.entry.store.directory(self.cache_root, self.spec, self.params, self.splits(), self.extra())
 
     def context_option(self) -> float:
@@ -131,12 +136,22 @@ class PointSetDataModule(L.LightningDataModule):
             lanes=self.lanes_hook(),
         )
 
+    def prepare(self, progress: Progress | None = None) -> Prepared:
+        """Prepare ``raw`` with this datamodule's parameters, once: the directory is remembered, so a later
+        ``prepare_data``/``setup``/``resolve_dir`` (Lightning calls them again in ``fit``) neither re-stats nor
+        re-hashes the raw files."""
+        directory, manifest, reused = self.run_prepare(progress=progress)
+        self._prepared, self.manifest = directory, manifest
+        return directory, manifest, reused
+
     def prepare_data(self, progress: Progress | None = None) -> None:
-        if self.data_dir is not None:
+        if self.data_dir is not None or self._prepared is not None:
             return
-        _, self.manifest, _ = self.run_prepare(progress=progress)
+        self.prepare(progress)
 
     def setup(self, stage: str | None = None) -> None:
+        if getattr(self, "_dir", None) is not None and self.manifest is not None:
+            return  # already open: Lightning calls setup again for each stage
         directory = self.resolve_dir()
         if not (directory / MANIFEST).is_file():
             raise FileNotFoundError(f"{directory}: not a prepared dataset (no {MANIFEST}); run prepare first")

@@ -210,7 +210,7 @@ def prepare(
         progress: called after each file, for a progress bar.
         extra: further parameters that change the output (part of the cache key).
         force: rebuild even if a complete cache exists.
-        lanes: map hook: (recording, its samples, first sample_id) -> lane table rows (``data/lanes.py``);
+        lanes: map hook: (recording, its samples, first sample_id) -> lane table rows (``data/centerlines.py``);
             its parameters must be in ``extra``.
 
     Returns:

@@ -3,7 +3,7 @@
 - ``cv``: constant velocity from the last two observed history points (default). The paper's CV is "a constant
   velocity Kalman filter", but it publishes no noise parameters, so any Kalman CV would be tuned by us; the
   two-point extrapolation has no parameters at all, is exactly reproducible, and is the usual reading of "CV" on
-  ApolloScape (it scores WSADE 1.676 on the file-level validation split, /work/shared/EXPERIMENTS.md). Missing
+  ApolloScape (it scores WSADE 1.670 on the file-level validation split, docs/results.md). Missing
   history is handled with the real step gap between the last two observations; a target observed once is
   predicted static.
 - ``cv_kf``: the Kalman variant, with documented, untuned noise parameters (see :class:`KalmanCV`).

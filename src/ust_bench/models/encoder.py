@@ -17,8 +17,9 @@ Two exact rewrites make it fast (both tested against the naive form, which is ke
   plus ``Wp p`` per point; with ``refine_input="points"`` all per-point products with the input features (the
   first stage's first Linear and every ``Wp``) are one fused matmul.
 
-Levers against the over-fitting measured on ApolloScape (/work/shared/EXPERIMENTS.md), all off by default so the
-default is the paper's model: ``target_branch`` (the target's own points embedded and pooled separately and
+Levers against the over-fitting measured on ApolloScape, all off by default so the default is the paper's model
+(a pre-project prototype of Alg. 1, fed ~90 neighbour points, scored WSADE 1.589 on the file-level validation
+split against 1.367 for the same network fed only the target's own points; docs/results.md): ``target_branch`` (the target's own points embedded and pooled separately and
 concatenated to the context, so 90 neighbour points cannot drown its motion), ``id_weight`` (scales the
 ``is_target`` feature), ``context_dropout``, ``width``, ``n_layers``, ``iterations`` and ``features``.
 """

@@ -53,7 +53,7 @@ class Forecaster(L.LightningModule):
         width: encoder width D (paper: 128).
         n_layers: Linear-BN-ReLU blocks per stage (paper: 2).
         iterations: embed-and-pool stages (paper: 2).
-        target_branch: pool the target's own points separately too (EXPERIMENTS.md lever).
+        target_branch: pool the target's own points separately too (see ``models/encoder.py``).
         context_dropout: dropout on the pooled context.
         id_weight: scale of the is_target feature.
         hidden: decoder LSTM hidden size (paper: 128).

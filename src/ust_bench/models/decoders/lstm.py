@@ -6,8 +6,8 @@ Design (section IV-C: LSTM hidden size 128, equal to the encoder width):
 - input at every future step: the context concatenated with the target's own last state (last observed position
   and per-step velocity from the last two observed points, plus a has-velocity flag); the same vector is fed at
   each step, so all Tf steps run in one fused ``nn.LSTM`` call;
-- output: a per-step *displacement* (m/step) by default, accumulated from the last observed position, as in the
-  ApolloScape prototype of /work/shared/EXPERIMENTS.md; a displacement head starts near "stand still" and needs
+- output: a per-step *displacement* (m/step) by default, accumulated from the last observed position (the form a
+  pre-project ApolloScape prototype used; docs/results.md); a displacement head starts near "stand still" and needs
   no knowledge of absolute offsets. ``output="position"`` regresses target-frame positions directly;
 - loss: :func:`ust_bench.losses.masked_l2` over valid future steps (Euclidean distance, i.e. the ADE, by
   default; ``squared=True`` for the squared distance).
