@@ -30,6 +30,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/prepare_argoverse.py
 	$(BIN)/python benchmarks/prepare_ngsim.py
 	$(BIN)/python benchmarks/train_throughput.py
+	$(BIN)/python benchmarks/latency.py
 
 clean:
 	rm -rf $(VENV) .ust_bench_cache runs results

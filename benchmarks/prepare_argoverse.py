@@ -1,14 +1,30 @@
-"""Argoverse conversion speed: read + window the real Argoverse 1 CSVs, and time candidate centerlines apart.
+"""Argoverse conversion speed: the end-to-end ``prepare`` of real Argoverse 1 CSVs on one and on every core, beside
+pyarrow's bare CSV read of the same files in the same run, from a directory and straight from a ``.tar.gz``.
 
-Issue 4 targets >= 300 sequences/s on 2 cores for reading and windowing (map work excluded) so that the
-205,942 training sequences take minutes, not the 38 hours of the official baseline's feature script. The reader
-streams one file at a time; peak RSS (``resource.getrusage``) is printed after the first pass over a quarter of
-the files and at the end, so that growth with the number of files would show.
+Targets (issue 9): the end-to-end prepare (``ust-bench prepare argoverse``'s library call, ``PointSetDataModule.
+run_prepare``: discovery, read, window, parquet shards and manifest; the process start and imports excluded) at
+least half the rate of pyarrow's bare ``read_csv`` of the same files, and >= 300 sequences/s on 2 cores, so that
+the 205,942 training sequences take minutes, not the 38 hours of the official baseline's feature script.
 
-Map work is timed separately on the real Argoverse 2 map (no Argoverse 1 map is stored): candidate centerlines
-for every moving vehicle of the AV2 scenario, at Argoverse 1 window lengths.
+Figures, each the best of ``--repeat`` passes into a fresh cache:
 
-Usage: ``python benchmarks/prepare_argoverse.py [--raw DIR] [--repeat N] [--json]``.
+- ``bare_read``: ``pyarrow.csv.read_csv(path)`` of every file, default options (Arrow's threads), one process:
+  the yardstick. ``bare_read_all_cores``: the same on every core (the pool ``prepare`` uses), for a like-for-like
+  comparison.
+- ``prepare_1`` / ``prepare_all``: the end-to-end prepare with ``workers=1`` (one process) and ``workers=None``
+  (every core, ``os.cpu_count()``). CPU seconds include the pool workers' (``RUSAGE_CHILDREN``), so
+  ``sequences_per_cpu_s`` is what the rate would be on idle cores.
+- ``archive``: the same prepare of ``--archive`` (default: the 2,927 real sequences of ``forecasting_3k.tar.gz``)
+  read straight from the archive, every core, once; ``seconds`` includes the archive's listing (one decompression
+  pass, needed for the cache key) and ``list_seconds`` gives it alone.
+- ``read_window``: read + window in one process without writing (the earlier benchmark's figure), with peak RSS
+  after a quarter of the files and at the end, so that growth with the number of files would show.
+- Map work, timed separately on the real Argoverse 2 map (no Argoverse 1 map is stored): candidate centerlines for
+  every moving vehicle of the AV2 scenario, at Argoverse 1 window lengths.
+
+Other work on a shared machine slows every figure; the 1-minute load average is printed with them.
+
+Usage: ``python benchmarks/prepare_argoverse.py [--raw DIR] [--archive FILE | --no-archive] [--repeat N] [--json]``.
 """
 
 from __future__ import annotations
@@ -17,18 +33,79 @@ import argparse
 import json
 import os
 import resource
+import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any, Final
 
 import numpy as np
+import pyarrow.csv as pacsv
 
+from ust_bench.data import archives
+from ust_bench.data.archives import list_members
+from ust_bench.data.datamodule import PointSetDataModule
+from ust_bench.data.pool import default_workers, ordered_map
 from ust_bench.data.windows import WindowParams, window_recording
+from ust_bench.datasets import DATASETS
 from ust_bench.datasets.argoverse.maps import candidate_centerlines, read_av2_map
 from ust_bench.datasets.argoverse.reader import ARGOVERSE1, SkipRecording, read_av1_csv, read_av2_scenario
 from ust_bench.paths import real_data_root
 
 DATA = real_data_root()
 AV2_DIR = DATA / "argoverse2" / "forecasting_scenarios" / "0a1e6f0a-1817-4a98-b02e-db8c9327d151"
+TARGET_PER_S: Final[float] = 300.0  # sequences/s of the end-to-end prepare on 2 cores
+TARGET_OF_BARE: Final[float] = 0.5  # ... and at least half pyarrow's bare read of the same files
+
+
+def cpu_model() -> str:
+    """The CPU's model name (what ``lscpu | grep 'Model name'`` prints)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return "unknown"
+
+
+def _cpu_s() -> float:
+    """CPU seconds of this process and its reaped children (the pool workers)."""
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def timed(n: int, run: Callable[[], Any]) -> dict[str, float]:
+    """Wall and CPU seconds of ``run()`` over ``n`` sequences, and the rates."""
+    wall, cpu = time.perf_counter(), _cpu_s()
+    run()
+    wall, cpu = time.perf_counter() - wall, _cpu_s() - cpu
+    return {"seconds": wall, "sequences_per_s": n / wall, "cpu_s": cpu, "sequences_per_cpu_s": n / cpu}
+
+
+def best(passes: list[dict[str, float]]) -> dict[str, Any]:
+    """The fastest pass, with every pass's rate."""
+    top = dict(max(passes, key=lambda p: p["sequences_per_s"]))
+    top["sequences_per_s_all_passes"] = [round(p["sequences_per_s"], 1) for p in passes]
+    return top
+
+
+def _bare(_: None, path: Path) -> int:
+    return pacsv.read_csv(path).num_rows
+
+
+def bare_read(files: list[Path], workers: int) -> int:
+    """pyarrow's ``read_csv`` of every file with default options; returns the rows read."""
+    return sum(ordered_map(_bare, files, workers=workers, chunk=8))
+
+
+def prepare_once(raw: Any, workers: int | None) -> dict[str, Any]:
+    """The end-to-end prepare of ``raw`` into a fresh cache; returns its manifest."""
+    with tempfile.TemporaryDirectory() as cache:
+        dm = PointSetDataModule(DATASETS["argoverse"], raw=raw, cache_root=Path(cache), workers=workers)
+        directory, manifest, reused = dm.run_prepare()
+        assert not reused and directory.is_dir()
+        return manifest
 
 
 def _peak_rss_mib() -> float:
@@ -104,54 +181,106 @@ def map_pass() -> dict[str, float]:
     }
 
 
-def main() -> None:
+def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--raw", type=Path, default=DATA / "argoverse1" / "forecasting_sample")
+    parser.add_argument("--archive", type=Path, default=DATA / "argoverse1" / "forecasting_3k.tar.gz")
+    parser.add_argument("--no-archive", action="store_true", help="skip the archive figure")
     parser.add_argument("--repeat", type=int, default=3, help="passes over the files; the best is reported")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args()
     files = sorted(args.raw.glob("*.csv"))
     if not files:
         raise SystemExit(f"no CSV files in {args.raw}")
+    n, repeat, cores = len(files), max(1, args.repeat), default_workers()
     params = WindowParams()
     rss_start = _peak_rss_mib()  # after imports (torch comes with the geometry module)
     window_recording(read_av1_csv(files[0])[0], ARGOVERSE1, params)  # one-time initialisation, not timed
-    passes = [convert_pass(files, params) for _ in range(max(1, args.repeat))]
-    best = max(passes, key=lambda p: p["sequences_per_s"])
-    result = {
-        **best,
-        "sequences_per_s_all_passes": [round(p["sequences_per_s"], 1) for p in passes],
+    prepare_once(files[:5], 1)  # and the prepare path's first imports
+    load_start = os.getloadavg()[0]
+    result: dict[str, Any] = {"cpu_model": cpu_model(), "cpu_count": cores, "files": n}
+    # interleaved, so that a change of load hits every configuration alike
+    runs: dict[str, list[dict[str, float]]] = {k: [] for k in ("bare_read", "bare_read_all_cores", "prepare_1")}
+    runs["prepare_all"] = []
+    manifest: dict[str, Any] = {}
+    for _ in range(repeat):
+        runs["bare_read"].append(timed(n, lambda: bare_read(files, 1)))
+        runs["bare_read_all_cores"].append(timed(n, lambda: bare_read(files, cores)))
+        runs["prepare_1"].append(timed(n, lambda: manifest.update(prepare_once(args.raw, 1))))
+        runs["prepare_all"].append(timed(n, lambda: manifest.update(prepare_once(args.raw, None))))
+    for key, passes in runs.items():
+        result[key] = best(passes)
+    splits = manifest["splits"]
+    result["samples"] = sum(st["samples"] for st in splits.values())
+    result["prepare_all_of_bare"] = result["prepare_all"]["sequences_per_s"] / result["bare_read"]["sequences_per_s"]
+    result["speedup_all_vs_1"] = result["prepare_all"]["sequences_per_s"] / result["prepare_1"]["sequences_per_s"]
+    if not args.no_archive and args.archive.is_file():
+        m: dict[str, Any] = {}
+        arch = timed(1, lambda: m.update(prepare_once(args.archive, None)))  # discovery lists the archive: included
+        seqs = m["totals"]["files"]
+        archives._list.cache_clear()  # forget the listing, to time it alone
+        t0 = time.perf_counter()
+        list_members(args.archive)
+        result["archive"] = {
+            "path": str(args.archive),
+            "sequences": seqs,
+            "samples": sum(st["samples"] for st in m["splits"].values()),
+            "seconds": arch["seconds"],
+            "sequences_per_s": seqs / arch["seconds"],
+            "sequences_per_cpu_s": seqs / arch["cpu_s"],
+            "list_seconds": time.perf_counter() - t0,
+        }
+    result["read_window"] = best([convert_pass(files, params) for _ in range(repeat)])
+    result |= {
         "peak_rss_mib_start": rss_start,
         "peak_rss_mib": _peak_rss_mib(),
-        "load_average_1min": os.getloadavg()[0],
-        "cpu_count": os.cpu_count(),
+        "load_average_1min_start": load_start,
+        "load_average_1min_end": os.getloadavg()[0],
         **map_pass(),
     }
+    result["target_met"] = (
+        result["prepare_all"]["sequences_per_s"] >= TARGET_PER_S and result["prepare_all_of_bare"] >= TARGET_OF_BARE
+    )
     if args.json:
         print(json.dumps(result))
-        return
+        return 0 if result["target_met"] else 1
+    print(f"Argoverse 1: {n} real CSVs -> {result['samples']} samples; {result['cpu_model']}, {cores} CPUs")
+    print(f"  1-min load average {load_start:.1f} at the start, {result['load_average_1min_end']:.1f} at the end")
+    for key, label in (
+        ("bare_read", "pyarrow read_csv, one process"),
+        ("bare_read_all_cores", f"pyarrow read_csv, {cores} processes"),
+        ("prepare_1", "prepare, workers=1"),
+        ("prepare_all", f"prepare, workers={cores}"),
+    ):
+        r = result[key]
+        print(
+            f"  {label:>34}: {r['sequences_per_s']:7.0f} sequences/s wall ({r['sequences_per_cpu_s']:.0f} per CPU s; "
+            f"passes {r['sequences_per_s_all_passes']})"
+        )
     print(
-        f"Argoverse 1: {best['files']} CSVs -> {best['samples']} samples ({best['skipped']} skipped), "
-        f"{best['points']} points"
+        f"  prepare on every core is {result['prepare_all_of_bare']:.2f}x the bare read "
+        f"(target >= {TARGET_OF_BARE}), {result['speedup_all_vs_1']:.2f}x one worker; "
+        f"target >= {TARGET_PER_S:.0f} sequences/s: {'met' if result['target_met'] else 'missed'}"
     )
+    if "archive" in result:
+        a = result["archive"]
+        print(
+            f"  from {Path(a['path']).name}: {a['sequences']} sequences in {a['seconds']:.2f} s "
+            f"({a['sequences_per_s']:.0f} sequences/s, listing {a['list_seconds']:.2f} s of it), {a['samples']} samples"
+        )
+    rw = result["read_window"]
     print(
-        f"  read + window: {best['sequences_per_s']:.0f} sequences/s wall, {best['sequences_per_cpu_s']:.0f} per CPU "
-        f"second, one process (wall passes: {result['sequences_per_s_all_passes']})"
-    )
-    print(
-        f"  per file: median {best['median_ms_per_file']:.2f} ms read + window, mean {best['read_ms_per_file']:.2f} ms "
-        f"read alone (1-min load average {result['load_average_1min']:.1f} on {result['cpu_count']} CPUs)"
-    )
-    print(
-        f"  peak RSS: {result['peak_rss_mib_start']:.0f} MiB after imports, {best['peak_rss_mib_quarter']:.0f} MiB "
-        f"after 1/4 of a pass, {result['peak_rss_mib']:.0f} MiB at the end"
+        f"  read + window, one process, nothing written: {rw['sequences_per_s']:.0f} sequences/s; peak RSS "
+        f"{result['peak_rss_mib_start']:.0f} MiB after imports, {rw['peak_rss_mib_quarter']:.0f} MiB after 1/4 of a "
+        f"pass, {result['peak_rss_mib']:.0f} MiB at the end"
     )
     print(f"Map work (AV2 map, {result['map_lanes']} lanes, read in {result['map_read_ms']:.1f} ms):")
     print(
         f"  candidate centerlines: {result['ms_per_query']:.2f} ms/query, {result['queries_per_s']:.0f} queries/s "
         f"over {result['queries']} queries, {result['mean_candidates']:.2f} candidates each"
     )
+    return 0 if result["target_met"] else 1
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

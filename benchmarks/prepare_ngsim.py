@@ -12,7 +12,9 @@ the protocol (feet -> metres, split, segments, sample rule) and writes each reco
 the point sets are cut per batch when training. So the benchmark times both halves:
 
 1. ``prepare`` (the CLI's ``prepare ngsim``): parse + protocol + sample index + parquet, in a fresh child process
-   per layout, with that process's peak RSS. Its rows/s is compared with the 500k target.
+   per layout and worker count (``workers=1``: one process with Arrow's threads; ``workers=N``, default every core:
+   text blocks parsed by N forked workers while the child cuts and writes), with the child's peak RSS and its
+   workers' largest. The rows/s on every core is compared with the 500k target; CPU seconds include the workers'.
 2. per-batch windowing (``HighwaySampleDataset.__getitems__``) of random training batches of 128, UST (+-90 ft) and
    UST-180 (+-180 ft), in samples/s, against the reference it must not slow down: a UST training step
    (forward + backward + Adam, paper model) on the same batches, measured in the same run.
@@ -21,9 +23,11 @@ the point sets are cut per batch when training. So the benchmark times both halv
 
 Usage::
 
-    python benchmarks/prepare_ngsim.py [--raw FILE] [--rows-target 1000000] [--layout both] [--materialise] [--json]
+    python benchmarks/prepare_ngsim.py [--raw FILE] [--rows-target 1000000] [--layout both] [--workers 1 2]
+        [--keep DIR] [--materialise] [--json]
 
-Exits 1 when ``prepare`` misses the rows/s target on any layout.
+``--keep DIR`` writes the synthetic files into DIR once and reuses them in later runs (writing them takes about a
+minute). Exits 1 when ``prepare`` on every core misses the rows/s target on any layout.
 """
 
 from __future__ import annotations
@@ -47,6 +51,17 @@ ROWS_PER_VEHICLE: Final[float] = 320.0  # rows one synthetic vehicle contributes
 BATCH: Final[int] = 128  # the paper's batch size
 
 
+def cpu_model() -> str:
+    """The CPU's model name (what ``lscpu | grep 'Model name'`` prints)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return "unknown"
+
+
 def peak_rss_mb() -> float:
     """Peak resident set size of this process in MiB (Linux reports KiB)."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -65,38 +80,48 @@ def make_file(out_dir: Path, rows_target: int, seed: int, padded: bool) -> Path:
     return Path(done.stdout.strip())
 
 
-def _prepare_child(raw: str, cache: str, out: Any) -> None:
-    """Runs in a fresh process: time ``prepare`` alone and report its peak RSS."""
+def _cpu_s(who: int) -> float:
+    ru = resource.getrusage(who)
+    return ru.ru_utime + ru.ru_stime
+
+
+def _prepare_child(raw: str, cache: str, workers: int, out: Any) -> None:
+    """Runs in a fresh process: time ``prepare`` alone and report its peak RSS and CPU time (its workers' too)."""
     from ust_bench.data.datamodule import PointSetDataModule
     from ust_bench.datasets import DATASETS
 
-    dm = PointSetDataModule(DATASETS["ngsim"], raw=Path(raw), cache_root=Path(cache))
+    dm = PointSetDataModule(DATASETS["ngsim"], raw=Path(raw), cache_root=Path(cache), workers=workers)
     base_rss = peak_rss_mb()
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), _cpu_s(resource.RUSAGE_SELF)
     directory, manifest, reused = dm.run_prepare()
     seconds = time.perf_counter() - t0
+    cpu = _cpu_s(resource.RUSAGE_SELF) - cpu0 + _cpu_s(resource.RUSAGE_CHILDREN)
     assert not reused
     out.put({
+        "workers": workers,
         "seconds": seconds,
+        "cpu_s": cpu,
         "rows": manifest["totals"]["rows"],
         "samples": {s: st["samples"] for s, st in manifest["splits"].items()},
         "cache_mb": sum(p.stat().st_size for p in directory.rglob("*") if p.is_file()) / 2**20,
         "rss_before_mb": base_rss,
         "rss_peak_mb": peak_rss_mb(),
+        "worker_rss_peak_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024,
         "directory": str(directory),
     })  # fmt: skip
 
 
-def time_prepare(raw: Path, cache: Path) -> dict[str, Any]:
+def time_prepare(raw: Path, cache: Path, workers: int) -> dict[str, Any]:
     ctx = mp.get_context("spawn")
     q = ctx.Queue()
-    p = ctx.Process(target=_prepare_child, args=(str(raw), str(cache), q))
+    p = ctx.Process(target=_prepare_child, args=(str(raw), str(cache), workers, q))
     p.start()
     res = q.get()
     p.join()
     if p.exitcode != 0:
         raise RuntimeError(f"prepare child exited with {p.exitcode}")
     res["rows_per_s"] = res["rows"] / res["seconds"]
+    res["rows_per_cpu_s"] = res["rows"] / res["cpu_s"]
     res["bytes"] = raw.stat().st_size
     return res
 
@@ -172,24 +197,38 @@ def main() -> int:
     ap.add_argument("--raw", type=Path, default=None, help="a raw NGSIM file (default: write synthetic ones)")
     ap.add_argument("--rows-target", type=int, default=1_000_000, help="rows of the synthetic file")
     ap.add_argument("--layout", choices=("single", "padded", "both"), default="both", help="synthetic text layout")
+    ap.add_argument("--workers", type=int, nargs="+", default=None, help="worker counts (default: 1 and every core)")
+    ap.add_argument("--keep", type=Path, default=None, help="write the synthetic files here once, reuse them later")
     ap.add_argument("--batches", type=int, default=40, help="random training batches for the per-batch figures")
     ap.add_argument("--materialise", action="store_true", help="also window every sample at once")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args()
-    res: dict[str, Any] = {"target_rows_per_s": ROWS_TARGET_PER_S, "load_avg_1min_start": os.getloadavg()[0]}
+    cores = os.cpu_count() or 1
+    counts = args.workers or sorted({1, cores})
+    res: dict[str, Any] = {
+        "target_rows_per_s": ROWS_TARGET_PER_S,
+        "cpu_model": cpu_model(),
+        "cpu_count": cores,
+        "load_avg_1min_start": os.getloadavg()[0],
+    }
     with tempfile.TemporaryDirectory() as tmp:
         layouts = ["given"] if args.raw else (["single", "padded"] if args.layout == "both" else [args.layout])
         for layout in layouts:
-            raw = args.raw or make_file(Path(tmp) / layout, args.rows_target, args.seed, layout == "padded")
-            res[f"prepare_{layout}"] = time_prepare(raw, Path(tmp) / f"cache-{layout}")
-        first = layouts[0]
-        res["batches"] = time_batches(Path(res[f"prepare_{first}"]["directory"]), args.batches, args.seed)
+            home = (args.keep or Path(tmp)) / layout
+            raw = args.raw or next(home.glob("*.txt"), None)
+            if raw is None:
+                raw = make_file(home, args.rows_target, args.seed, layout == "padded")
+            for w in counts:  # a fresh process and cache for each
+                res[f"prepare_{layout}_w{w}"] = time_prepare(raw, Path(tmp) / f"cache-{layout}-{w}", w)
+        first = f"prepare_{layouts[0]}_w{counts[-1]}"
+        res["batches"] = time_batches(Path(res[first]["directory"]), args.batches, args.seed)
         if args.materialise:
-            raw = args.raw or Path(tmp) / first / "us101-0750-0805.txt"
+            raw = args.raw or next(((args.keep or Path(tmp)) / layouts[0]).glob("*.txt"))
             res["materialise"] = time_materialise(raw)
     res["load_avg_1min_end"] = os.getloadavg()[0]
-    res["target_met"] = all(res[f"prepare_{lay}"]["rows_per_s"] >= ROWS_TARGET_PER_S for lay in layouts)
+    top = max(counts)
+    res["target_met"] = all(res[f"prepare_{lay}_w{top}"]["rows_per_s"] >= ROWS_TARGET_PER_S for lay in layouts)
     if args.json:
         print(json.dumps(res))
     else:

@@ -57,6 +57,50 @@ def isolated_home(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.
     return home
 
 
+def pack(src: Path, dest: Path, *, reverse: bool = False) -> Path:
+    """Archive the files under ``src`` as members ``<src.name>/<relative path>`` (the kind from ``dest``'s suffix:
+    ``.zip``, ``.tar``, ``.tar.gz``/``.tgz``, ``.tar.xz``, ``.tar.bz2``), in sorted order or, with ``reverse``, the
+    opposite (an archive whose physical order is not name order)."""
+    import tarfile
+    import zipfile
+
+    files = sorted(p for p in src.rglob("*") if p.is_file())
+    names = [f"{src.name}/{p.relative_to(src).as_posix()}" for p in files]
+    pairs = list(zip(files, names, strict=True))[:: -1 if reverse else 1]
+    if dest.name.endswith(".zip"):
+        with zipfile.ZipFile(dest, "w", zipfile.ZIP_DEFLATED) as zf:
+            for p, name in pairs:
+                zf.write(p, name)
+        return dest
+    modes = {".tar": "w", ".tar.gz": "w:gz", ".tgz": "w:gz", ".tar.xz": "w:xz", ".tar.bz2": "w:bz2"}
+    mode = next(m for suffix, m in modes.items() if dest.name.endswith(suffix))
+    with tarfile.open(dest, mode) as tf:
+        for p, name in pairs:
+            tf.add(p, name)
+    return dest
+
+
+#: Manifest fields that record when and how long a prepare ran, not what it produced.
+TIMING_FIELDS = ("seconds", "created")
+
+
+def prepared_files(directory: Path) -> dict[str, bytes]:
+    """Every file of a prepared directory but its manifest: relative path -> bytes."""
+    return {
+        p.relative_to(directory).as_posix(): p.read_bytes()
+        for p in sorted(directory.rglob("*"))
+        if p.is_file() and p.name != "manifest.json"
+    }
+
+
+def manifest_without_timing(directory: Path) -> dict:
+    """A prepared directory's manifest without :data:`TIMING_FIELDS`."""
+    import json
+
+    manifest = json.loads((directory / "manifest.json").read_text())
+    return {k: v for k, v in manifest.items() if k not in TIMING_FIELDS}
+
+
 def write_scene(path: Path, *, n_agents: int = 8, n_frames: int = 30, seed: int = 0, drop: float = 0.1) -> Path:
     """Write an ApolloScape-format (10-column) file of agents moving in straight lines with random dropouts.
 

@@ -2,12 +2,20 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
 from ust_bench.data.batch import Batch
 from ust_bench.data.schema import NUM_POINT_FIELDS
-from ust_bench.models.baselines import BASELINES, ConstantVelocity, HistoryLSTM, KalmanCV, build_baseline
+from ust_bench.models.baselines import (
+    BASELINES,
+    ConstantVelocity,
+    HistoryLSTM,
+    KalmanCV,
+    MeanVelocity,
+    build_baseline,
+)
 from ust_bench.registry import NETWORKS
 
 TH, TF = 6, 6
@@ -105,3 +113,40 @@ def test_history_lstm_learns_constant_velocity() -> None:
         loss.backward()
         opt.step()
     assert float(loss.detach()) < 0.3 * first
+
+
+def official_const_vel(obs: np.ndarray, pred_len: int) -> np.ndarray:
+    """argoverse-forecasting ``const_vel_train_test.py``, re-implemented: mean of the per-step velocities (dt 0.1 s)
+    over the observed window, then ``pred_len`` steps of ``v * 0.1`` from the last observed point."""
+    v = np.mean((obs[:, 1:] - obs[:, :-1]) / 0.1, axis=1)  # [B, 2] m/s
+    out = np.zeros((obs.shape[0], pred_len, 2))
+    prev = obs[:, -1]
+    for i in range(pred_len):
+        out[:, i] = prev + v * 0.1
+        prev = out[:, i]
+    return out
+
+
+def test_cv_mean_matches_the_official_argoverse_baseline_on_jittered_tracks() -> None:
+    g = torch.Generator().manual_seed(3)
+    th, tf = 20, 30  # Argoverse 1
+    hist = torch.cumsum(torch.randn(16, th, 2, generator=g, dtype=torch.float64), dim=1)  # [B, Th, 2] random walks
+    batch = straight_batch(torch.zeros(16, 2))
+    batch = Batch(**{**batch.__dict__, "hist": hist, "hist_mask": torch.ones(16, th, dtype=torch.bool)})
+    got = MeanVelocity(th, tf)(batch).traj[:, 0].numpy()  # [B, Tf, 2]
+    np.testing.assert_allclose(got, official_const_vel(hist.numpy(), tf), rtol=1e-10, atol=1e-10)
+    two_point = ConstantVelocity(th, tf)(batch).traj[:, 0].numpy()
+    assert not np.allclose(got, two_point)  # a different estimator from the two-point cv
+
+
+def test_cv_mean_with_gaps_and_a_single_observation() -> None:
+    vel = torch.tensor([[2.0, 1.0], [-1.0, 0.5], [0.3, 0.3]])
+    mask = torch.ones(3, TH, dtype=torch.bool)
+    mask[0, [0, 3]] = False  # first observation at step 1, a gap inside
+    mask[1, 5] = False  # last seen one step before now
+    mask[2] = False
+    mask[2, 4] = True  # observed once: static
+    batch = straight_batch(vel, mask)
+    traj = MeanVelocity(TH, TF)(batch).traj[:, 0]
+    torch.testing.assert_close(traj[:2], batch.fut[:2])  # exact on constant velocity, whatever the gaps
+    torch.testing.assert_close(traj[2], batch.hist[2, 4].expand(TF, 2))

@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
+from conftest import pack, prepared_files
 from ust_bench.cli import app
 
 GOOD = "10 1 1 1.0 2.0 0.5 4.0 2.0 1.5 0.1"
@@ -145,3 +146,33 @@ def test_prepare_ngsim_then_no_op_and_bad_file(tmp_path: Path) -> None:
     assert result.exit_code == 2
     assert squash(f"{bad}:2 [Preceding]") in squash(result.output)
     assert files_under(out2) == []
+
+
+def test_prepare_from_an_archive_with_workers_equals_the_directory(tmp_path: Path) -> None:
+    """``--raw x.zip --workers N``: the archive's members are prepared like the extracted directory, whatever N; a
+    bad member's error names ``archive!member:line [field]`` and leaves nothing behind."""
+    raw, bad = bad_raw_dir(tmp_path, [GOOD, "10 2 3 abc 4.0 0.5 0.5 0.5 1.7 0.0"])
+    bad.unlink()
+    for i in range(2, 6):
+        (raw / f"result_000{i}_1_frame.txt").write_text(f"{GOOD}\n10 {i} 1 {i}.0 2.0 0.5 4.0 2.0 1.5 0.1\n")
+    archive = pack(raw, tmp_path / "raw.zip")
+    dirs = {}
+    for name, args in {
+        "dir": ["--raw", str(raw), "--workers", "1"],
+        "zip1": ["--raw", str(archive), "--workers", "1"],
+        "zip2": ["--raw", str(archive), "--workers", "2"],
+    }.items():
+        result = CliRunner().invoke(app, ["prepare", "apolloscape", *args, "--out", str(tmp_path / name)])
+        assert result.exit_code == 0, result.output
+        assert "files6," in squash(result.output)
+        (dirs[name],) = (tmp_path / name / "apolloscape").iterdir()
+    assert prepared_files(dirs["zip1"]) == prepared_files(dirs["zip2"]) == prepared_files(dirs["dir"])
+    (raw / "result_0003_1_frame.txt").write_text(f"{GOOD}\n10 2 3 abc 4.0 0.5 0.5 0.5 1.7 0.0\n")
+    broken = pack(raw, tmp_path / "broken.tar.gz")
+    out = tmp_path / "broken-out"
+    result = CliRunner().invoke(app, ["prepare", "apolloscape", "--raw", str(broken), "--out", str(out)])
+    assert result.exit_code == 2
+    assert squash(f"{broken}!raw/result_0003_1_frame.txt:2 [position_x]: not a number") in squash(result.output)
+    assert files_under(out) == []
+    result = CliRunner().invoke(app, ["prepare", "apolloscape", "--raw", str(raw), "--workers", "0"])
+    assert result.exit_code != 0  # --workers is at least 1

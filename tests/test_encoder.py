@@ -16,7 +16,15 @@ from ust_bench.data.windows import WindowParams, window_recording
 from ust_bench.datasets.apolloscape.reader import read_train_file
 from ust_bench.datasets.apolloscape.spec import APOLLOSCAPE
 from ust_bench.models.encoder import FEATURE_GROUPS, USTEncoder, parse_features
-from ust_bench.models.layers import masked_batch_norm, masked_max, pad_points, segment_lengths, segment_max
+from ust_bench.models.layers import (
+    PointMLP,
+    masked_batch_norm,
+    masked_max,
+    pad_points,
+    scatter_max,
+    segment_lengths,
+    segment_max,
+)
 
 TH, TF = 6, 6
 
@@ -237,3 +245,24 @@ def test_context_dropout_only_in_training() -> None:
     assert (~kept & (ref != 0)).any()
     enc.eval(), twin.eval()
     torch.testing.assert_close(enc(batch), twin(batch))
+
+
+def test_inference_fast_paths_are_bit_identical() -> None:
+    """The batch-1 cuts are exact rewrites: one sample's segment max is a plain max, the eval BatchNorm is the very
+    kernel call of ``BatchNorm1d.forward``, and the ONNX export's ``scatter_max`` is the same max."""
+    g = torch.Generator().manual_seed(3)
+    x = torch.randn(16, 40, generator=g)  # [D, P]
+    one = torch.zeros(40, dtype=torch.long)
+    reduce_one = torch.segment_reduce(x, "max", lengths=torch.tensor([[40]] * 16), axis=1, unsafe=True)  # [D, 1]
+    assert torch.equal(segment_max(x, segment_lengths(one, 1)), reduce_one)
+    counts = torch.tensor([5, 0, 20, 15])
+    sample = torch.repeat_interleave(torch.arange(4), counts)
+    assert torch.equal(scatter_max(x, sample, 4), segment_max(x, segment_lengths(sample, 4)))
+    mlp = PointMLP(16, 8, 2)
+    with torch.no_grad():
+        mlp(torch.randn(16, 50, generator=g) * 2 + 1)  # training-mode pass: non-trivial running statistics
+    mlp.eval()
+    ref = x
+    for lin, bn in zip(mlp.linears, mlp.norms, strict=True):  # the modules called as they are
+        ref = torch.relu(bn((lin.weight @ ref).unsqueeze(0))).squeeze(0)
+    assert torch.equal(mlp(x), ref)

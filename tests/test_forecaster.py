@@ -10,7 +10,7 @@
   ``sum_b w_b l_b / #valid``);
 - checkpoints hold the best and the last epoch, and ``resume`` continues the epoch counter and the logs.
 
-Data: the synthetic ApolloScape and NGSIM generators, a few real Argoverse 1 CSVs (no map), the synthetic
+Data: the synthetic ApolloScape, NGSIM and ETH/UCY generators, a few real Argoverse 1 CSVs (no map), the synthetic
 Argoverse 1 sequences with their lane map, and the single real Argoverse 2 scenario (train split only).
 Models are narrow (D = 32) so that every fit takes a second or two on a 2-core CPU.
 """
@@ -34,6 +34,7 @@ from ust_bench.data.datamodule import PointSetDataModule
 from ust_bench.data.spec import METRIC_CLASSES, NUM_AGENT_TYPES, AgentType
 from ust_bench.datasets import DATASETS
 from ust_bench.datasets.apolloscape.synthetic import write_apolloscape
+from ust_bench.datasets.ethucy.synthetic import write_ethucy
 from ust_bench.datasets.ngsim.synthetic import write_ngsim
 from ust_bench.losses import masked_l2
 from ust_bench.models.decoders import DECODERS
@@ -57,6 +58,7 @@ def raw_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
     write_apolloscape(root / "apolloscape", n_files=5, frames_per_file=40, seed=0)
     write_ngsim(root / "ngsim", n_vehicles=60, duration_s=40, seed=0)
     write_argoverse(root / "argoverse_syn", n_sequences=8, seed=0)
+    write_ethucy(root / "ethucy", n_steps=60, n_peds=12, seed=0)
     return root
 
 
@@ -79,6 +81,8 @@ def make_dm(case: str, raw_root: Path, cache_root: Path, **kw: Any) -> PointSetD
     elif case == "argoverse+map":
         base = raw_root / "argoverse_syn"
         dm = PointSetDataModule(DATASETS["argoverse"], raw=base / "data", map_dir=base / "map_files", **kw)
+    elif case == "ethucy":  # the eth fold: its test scene held out, the other scenes cut into train and val
+        dm = PointSetDataModule(DATASETS[case], raw=raw_root / "ethucy", fold="eth", **kw)
     elif case == "argoverse2":
         dm = PointSetDataModule(DATASETS[case], raw=require_data("argoverse2", "forecasting_scenarios"), **kw)
     else:

@@ -350,23 +350,33 @@ def test_rmse_scores_the_most_likely_mode_not_the_best() -> None:
 # ---------------------------------------------------------------------------------------------------------------
 
 _KW = {"fut_steps": 12, "k": 3, "miss_threshold": 2.0}
+#: Metrics over windows (``Batch.group``): per-sample "cat" states, merged by concatenation.
+_GROUPED = {"min_ade_20", "min_fde_20", "windows"}
 
 
 @pytest.mark.parametrize("name", sorted(M.METRICS))
 def test_merged_halves_equal_one_pass(name: str) -> None:
-    """DDP-style: states of two ranks merged (or summed by hand, as dist_reduce_fx="sum" does) == one pass."""
+    """DDP-style: states of two ranks merged (or summed by hand, as dist_reduce_fx="sum" does) == one pass. The
+    windowed metrics get windows of 4 samples, one of them cut between the two ranks."""
     pred, target, mask, agent_type, prob = make_inputs(9, b=60)
+    group = torch.arange(60) // 4  # [B]
+
+    def kw(rows: slice) -> dict[str, torch.Tensor]:
+        return {"group": group[rows]} if name in _GROUPED else {}
+
     whole, left, right = (M.build_metrics(sorted(M.METRICS), **_KW)[name] for _ in range(3))
-    assert whole.higher_is_better is False and whole.full_state_update is False
-    whole.update(pred, target, mask, agent_type, prob)
-    left.update(pred[:25], target[:25], mask[:25], agent_type[:25], prob[:25])
-    right.update(pred[25:], target[25:], mask[25:], agent_type[25:], prob[25:])
+    assert whole.higher_is_better is (None if name == "windows" else False) and whole.full_state_update is False
+    whole.update(pred, target, mask, agent_type, prob, **kw(slice(None)))
+    left.update(pred[:25], target[:25], mask[:25], agent_type[:25], prob[:25], **kw(slice(None, 25)))
+    right.update(pred[25:], target[25:], mask[25:], agent_type[25:], prob[25:], **kw(slice(25, None)))
+    left.merge_state(right)
+    np.testing.assert_allclose(left.compute().numpy(), whole.compute().numpy(), rtol=1e-12)
+    if name in _GROUPED:
+        return
     by_hand = M.build_metrics(sorted(M.METRICS), **_KW)[name]
     by_hand.update(pred[:25], target[:25], mask[:25], agent_type[:25], prob[:25])
     for state in ("total", "count"):
         setattr(by_hand, state, getattr(by_hand, state) + getattr(right, state))
-    left.merge_state(right)
-    np.testing.assert_allclose(left.compute().numpy(), whole.compute().numpy(), rtol=1e-12)
     np.testing.assert_allclose(by_hand.compute().numpy(), whole.compute().numpy(), rtol=1e-12)
 
 
@@ -408,8 +418,9 @@ def test_build_metrics_fails_loudly() -> None:
 
 
 def test_registry_keys() -> None:
-    expected = {"ade", "fde", "wsade", "wsfde", "min_ade", "min_fde", "miss_rate", "rmse"}
+    expected = {"ade", "fde", "wsade", "wsfde", "min_ade", "min_fde", "miss_rate", "rmse", "windows"}
     expected |= {f"{m}_{c}" for m in ("ade", "fde") for c in WEIGHTS}
+    expected |= {"min_ade_20", "min_fde_20", "min_ade_20_ped", "min_fde_20_ped"}  # ETH/UCY, Social-GAN
     assert set(M.METRICS) == expected
 
 

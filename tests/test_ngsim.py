@@ -1,5 +1,5 @@
-"""NGSIM reader (datasets/ngsim/reader.py) and lane-box windowing (datasets/ngsim/highway.py): hand-written fixtures, brute-force references,
-the synthetic highway and the derived I-80 extract."""
+"""NGSIM reader (datasets/ngsim/reader.py) and Lane_ID-box windowing (datasets/ngsim/highway.py): hand-written
+fixtures, brute-force references, the synthetic highway and the derived I-80 extract."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
-from conftest import require_data
+from conftest import manifest_without_timing, prepared_files, require_data
 from ust_bench.data.schema import F_HAS_VEL, F_IS_TARGET, F_T, F_TYPE, F_VX, F_VY, F_X, F_Y
 from ust_bench.data.windows import SampleArrays, WindowParams, window_recording
 from ust_bench.datasets.ngsim.highway import UST180_CONTEXT, UST_CONTEXT, HighwayWindowParams, window_highway_recording
@@ -458,7 +458,7 @@ def test_lazy_batches_equal_windowing_everything(
     small_highway: Path, tmp_path: Path, params: HighwayWindowParams
 ) -> None:
     """Per-batch windowing from the prepared rows gives exactly the samples of windowing whole recordings."""
-    directory, manifest, _ = prepare_highway([small_highway], read_table, tmp_path, params)
+    directory, manifest, _ = prepare_highway([small_highway], tmp_path, params)
     want = _window_all(list(iter_recordings(read_table(small_highway), splits=["train"], chunk_frames=47)), params)
     key = {(int(v), int(f)): i for i, (v, f) in enumerate(zip(want["track_id"], want["frame"], strict=True))}
     ds = _lazy(directory, "train", params)
@@ -479,15 +479,15 @@ def test_lazy_batches_equal_windowing_everything(
 
 def test_prepared_directory_is_shared_counted_once_and_reused(small_highway: Path, tmp_path: Path) -> None:
     table = read_table(small_highway)
-    d90, m90, reused = prepare_highway([small_highway], read_table, tmp_path, UST_CONTEXT)
-    d180, _, reused180 = prepare_highway([small_highway], read_table, tmp_path, UST180_CONTEXT)
+    d90, m90, reused = prepare_highway([small_highway], tmp_path, UST_CONTEXT)
+    d180, _, reused180 = prepare_highway([small_highway], tmp_path, UST180_CONTEXT)
     assert not reused and reused180 and d90 == d180  # the context box is applied per batch, not stored
     assert m90["totals"]["rows"] == len(table) == sum(m90["splits"][s]["rows"] for s in SPLITS)  # no overlap
     for code, s in enumerate(SPLITS):
         st = m90["splits"][s]
         assert st["samples"] == int(table.sample[table.split == code].sum()) == sum(st["per_type"].values())
         assert {r["parity"] for r in st["recordings"]} == {0, 1}
-    other = prepare_highway([small_highway], read_table, tmp_path, HighwayWindowParams(min_future=25))[0]
+    other = prepare_highway([small_highway], tmp_path, HighwayWindowParams(min_future=25))[0]
     assert other != d90  # min_future does change which samples are stored
     assert _lazy(other, "test", UST_CONTEXT).__getitems__(np.arange(5)).fut_mask.all()
     every = _lazy(d90, list(SPLITS), UST_CONTEXT)
@@ -501,13 +501,13 @@ def test_prepare_error_leaves_nothing_behind(small_highway: Path, tmp_path: Path
     bad.write_text("1 2 3\n")
     cache = tmp_path / "cache"
     with pytest.raises(InputError) as err:
-        prepare_highway([small_highway, bad], read_table, cache, UST_CONTEXT)
+        prepare_highway([small_highway, bad], cache, UST_CONTEXT)
     assert err.value.path == bad and err.value.line == 1
     assert not cache.exists() or not any(cache.rglob("*"))
 
 
 def test_lazy_rotation_is_a_rigid_scene_rotation(small_highway: Path, tmp_path: Path) -> None:
-    directory, _, _ = prepare_highway([small_highway], read_table, tmp_path, UST_CONTEXT)
+    directory, _, _ = prepare_highway([small_highway], tmp_path, UST_CONTEXT)
     plain = _lazy(directory, "val", UST_CONTEXT)
     rot = _lazy(directory, "val", UST_CONTEXT, augment_rotation=True, seed=3)
     idx = np.arange(0, len(plain), 5)
@@ -517,3 +517,40 @@ def test_lazy_rotation_is_a_rigid_scene_rotation(small_highway: Path, tmp_path: 
     fa, fb = a.to_world(a.fut), b.to_world(b.fut)  # to_world undoes the rotation exactly
     m = a.fut_mask
     assert torch.allclose(fa[m], fb[m], atol=1e-4)
+
+
+def test_prepare_on_workers_gives_the_same_directory_byte_for_byte(small_highway: Path, tmp_path: Path) -> None:
+    """Text blocks parsed on two processes (many small blocks, two files) give the one-process output exactly."""
+    second = tmp_path / "raw" / "i80-1600-1615.txt"
+    second.parent.mkdir()
+    second.write_bytes(small_highway.read_bytes())
+    files = [small_highway, second]
+    seen: dict[int, list[str]] = {1: [], 2: []}
+    out = {}
+    for workers in (1, 2):
+        out[workers], _, _ = prepare_highway(
+            files,
+            tmp_path / f"w{workers}",
+            UST_CONTEXT,
+            workers=workers,
+            block_bytes=1 << 15,
+            progress=lambda src, w=workers: seen[w].append(src.name),
+        )
+    assert prepared_files(out[2]) == prepared_files(out[1]) and len(prepared_files(out[1])) == 6
+    assert manifest_without_timing(out[2]) == manifest_without_timing(out[1])
+    assert seen[1] == seen[2] == [small_highway.name, second.name]
+
+
+def test_a_bad_line_in_a_later_block_is_numbered_alike_by_workers(small_highway: Path, tmp_path: Path) -> None:
+    lines = small_highway.read_text().splitlines()
+    fields = lines[1999].split()
+    fields[COLUMNS.index("Local_Y")] = "12,5"
+    lines[1999] = " ".join(fields)
+    bad = tmp_path / "us101-0805-0820.txt"
+    bad.write_text("\n".join(lines) + "\n")
+    messages = set()
+    for workers in (1, 2):
+        with pytest.raises(InputError) as err:
+            read_table(bad, block_bytes=4096, workers=workers)
+        messages.add(str(err.value))
+    assert messages == {f"{bad}:2000 [Local_Y]: not a number: '12,5'"}

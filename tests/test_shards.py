@@ -16,7 +16,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from conftest import write_scene
+from conftest import TIMING_FIELDS, manifest_without_timing, prepared_files, write_scene
 from ust_bench.data.schema import NUM_POINT_FIELDS, POINT_FIELDS, SCHEMA_VERSION, sample_schema
 from ust_bench.data.shards import (
     MANIFEST,
@@ -32,6 +32,7 @@ from ust_bench.data.spec import AgentType
 from ust_bench.data.windows import Recording, SampleArrays, WindowParams, window_recording
 from ust_bench.datasets.apolloscape import reader as apolloscape
 from ust_bench.datasets.apolloscape.spec import APOLLOSCAPE
+from ust_bench.errors import InputError
 
 
 @pytest.fixture
@@ -198,8 +199,8 @@ class CountingReader:
 
 def test_prepare_twice_is_a_no_op(raw_dir: Path, tmp_path: Path) -> None:
     root = tmp_path / "c"
-    first = CountingReader()
-    d1, m1, r1 = prepare(APOLLOSCAPE, first, splits_of(raw_dir), root, WindowParams())
+    first = CountingReader()  # counts in this process: no pool workers
+    d1, m1, r1 = prepare(APOLLOSCAPE, first, splits_of(raw_dir), root, WindowParams(), workers=1)
     assert not r1 and first.calls == 3
     part = d1 / "train" / "part-00000.parquet"
     mtime = part.stat().st_mtime_ns
@@ -310,3 +311,88 @@ def test_skipped_recordings_are_counted(raw_dir: Path, tmp_path: Path) -> None:
     assert m["skipped"] == {"too short": 1}
     assert [s.get("skipped") for s in m["sources"]] == [None, "too short", None]
     assert m["totals"]["files"] == 3
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Every core: the same shards for any number of workers; stale staging directories of killed prepares
+
+
+@pytest.fixture
+def many_raw(tmp_path: Path) -> Path:
+    """Nine raw files, enough for both workers to get several (index 2 and 7 of the sorted names are validation)."""
+    d = tmp_path / "many"
+    d.mkdir()
+    for i in range(9):
+        write_scene(d / f"result_{i:04d}_1_frame.txt", seed=10 + i, n_frames=20 + 3 * i)
+    return d
+
+
+def test_workers_give_the_same_shards_byte_for_byte(many_raw: Path, tmp_path: Path) -> None:
+    splits = splits_of(many_raw)
+    seen: dict[int, list[str]] = {}
+    out = {}
+    for workers in (1, 2):
+        seen[workers] = []
+        out[workers], manifest, _ = prepare(
+            APOLLOSCAPE,
+            apolloscape.read,
+            splits,
+            tmp_path / f"w{workers}",
+            WindowParams(),
+            workers=workers,
+            progress=lambda src, w=workers: seen[w].append(src.name),
+        )
+        assert set(TIMING_FIELDS) <= set(manifest)  # the only fields that may differ
+    assert prepared_files(out[2]) == prepared_files(out[1]) and len(prepared_files(out[1])) == 2
+    assert manifest_without_timing(out[2]) == manifest_without_timing(out[1])
+    assert seen[1] == seen[2] == sorted(p.name for p in many_raw.glob("*.txt"))  # in the parent, in order
+
+
+def test_a_bad_file_fails_alike_with_workers(many_raw: Path, tmp_path: Path) -> None:
+    bad = many_raw / "result_0005_1_frame.txt"
+    lines = bad.read_text().splitlines()
+    lines[3] = lines[3].replace(lines[3].split()[3], "nan?", 1)
+    bad.write_text("\n".join(lines) + "\n")
+    messages = []
+    for workers in (1, 2):
+        with pytest.raises(InputError) as err:
+            prepare(APOLLOSCAPE, apolloscape.read, splits_of(many_raw), tmp_path / "c", WindowParams(), workers=workers)
+        messages.append(str(err.value))
+        assert list((tmp_path / "c").rglob("*")) == []  # nothing left behind
+    assert messages[0] == messages[1] == f"{bad}:4 [position_x]: not a number: 'nan?'"
+
+
+_STAGER = """
+import sys, time
+from pathlib import Path
+from ust_bench.data.shards import staged_dir
+with staged_dir(Path(sys.argv[1])) as tmp:
+    (tmp / "half-written.parquet").write_bytes(b"PAR1")
+    print(tmp, flush=True)
+    time.sleep(600)
+"""
+
+
+def test_staging_left_by_a_killed_prepare_is_swept_but_a_live_one_is_kept(raw_dir: Path, tmp_path: Path) -> None:
+    import signal
+    import subprocess
+    import sys
+
+    root = tmp_path / "c"
+    splits = splits_of(raw_dir)
+    final = cache_dir(root, APOLLOSCAPE, cache_key(APOLLOSCAPE, WindowParams(), splits))
+    child = subprocess.Popen([sys.executable, "-c", _STAGER, str(final)], stdout=subprocess.PIPE, text=True)
+    stale = Path(child.stdout.readline().strip())  # the child is inside staged_dir now
+    os.kill(child.pid, signal.SIGKILL)  # kill -9: no cleanup runs
+    child.wait()
+    child.stdout.close()
+    assert stale.is_dir() and stale.name.startswith(f".{final.name}.tmp-{child.pid}-")
+    live = final.with_name(f".v{SCHEMA_VERSION}-0123456789abcdef.tmp-{os.getpid()}-1")  # a prepare running now
+    live.mkdir()
+    old = final.with_name(f".{final.name}.old-{child.pid}")  # a swapped-out copy of the killed prepare
+    old.mkdir()
+    d, _, reused = prepare(APOLLOSCAPE, apolloscape.read, splits, root, WindowParams(), workers=1)
+    assert d == final and not reused
+    assert not stale.exists() and not old.exists()
+    assert live.is_dir()  # its pid is alive: never touched
+    assert sorted(p.name for p in final.parent.iterdir()) == sorted([final.name, live.name])

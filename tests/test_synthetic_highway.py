@@ -1,4 +1,4 @@
-"""The synthetic NGSIM highway (datasets/ngsim/synthetic.py): determinism, size, lane changes, merges, consistent columns."""
+"""The synthetic NGSIM highway (datasets/ngsim/synthetic.py): determinism, size, lane changes, merges, columns."""
 
 from __future__ import annotations
 

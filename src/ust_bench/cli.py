@@ -32,20 +32,41 @@ DecoderName = enum.Enum("DecoderName", {k: k for k in registry.DECODERS}, type=s
 NetworkName = enum.Enum("NetworkName", {k: k for k in registry.NETWORKS}, type=str)
 BaselineName = enum.Enum("BaselineName", {k: k for k, (_, t) in registry.BASELINES.items() if not t}, type=str)
 MetricName = enum.Enum("MetricName", {k: k for k in registry.METRICS}, type=str)
+ExportFormat = enum.Enum("ExportFormat", {k: k for k in registry.EXPORT_FORMATS}, type=str)
 #: Datasets whose leaderboard has an official file scorer (``score``).
 ScoreFormat = enum.Enum(
     "ScoreFormat", {k: k for k, e in DATASETS.items() if e.leaderboard and e.leaderboard.score}, type=str
 )
+
+
+def _who(has: Any) -> str:
+    """The registry datasets for which ``has(entry)`` holds, for help texts (the CLI names no dataset itself)."""
+    return "/".join(k for k, e in DATASETS.items() if has(e)) or "none"
+
+
+_MAP_DATASETS = _who(lambda e: e.maps is not None and e.maps.needs_dir)
+_FT_DATASETS = _who(lambda e: e.store.context_unit == "ft")
+_CONTEXT_HELP = f"neighbour range (m; {_FT_DATASETS}: ft, as its protocol states it)"
+
+
+def _scorer_help(option: str, what: str) -> str:
+    return f"{_who(lambda e: e.leaderboard is not None and option in e.leaderboard.score_options)}: {what}"
+
+
 RawOpt = Annotated[list[Path] | None, typer.Option("--raw", help="raw directory, archive or files (repeatable)")]
-MapOpt = Annotated[Path | None, typer.Option("--map-dir", help="argoverse: directory of vector-map XML files")]
+MapOpt = Annotated[Path | None, typer.Option("--map-dir", help=f"{_MAP_DATASETS}: directory of the lane-map files")]
 DataOpt = Annotated[Path | None, typer.Option("--data", help="a prepared dataset directory")]
+_FOLD_DATASETS = _who(lambda e: bool(e.spec.folds))
+FoldOpt = Annotated[
+    str | None, typer.Option(help=f"{_FOLD_DATASETS}: the cross-validation fold (its test scene is held out)")
+]
 #: What a command reports as a one-line error (exit 2) instead of a traceback.
 USER_ERRORS = (InputError, FileNotFoundError, FileExistsError, KeyError, ValueError)
 
 
 @app.callback()
 def root() -> None:
-    """UST trajectory-prediction benchmark: prepare, train, eval, predict, score, table, plot, demo."""
+    """UST trajectory-prediction benchmark: prepare, train, eval, predict, export, score, table, plot, demo."""
 
 
 def dumps(obj: object) -> str:
@@ -115,11 +136,21 @@ def prepare_cmd(
     dataset: Annotated[DatasetName, typer.Argument(help="dataset to prepare")],
     raw: Annotated[list[Path], typer.Option("--raw", help="raw directory, archive or files (repeat for several)")],
     out_dir: Annotated[Path | None, typer.Option("--out", help="cache root (default: $UST_BENCH_CACHE)")] = None,
-    context_range: Annotated[float | None, typer.Option(help="neighbour range (m; ngsim: ft, 90 or 180)")] = None,
+    context_range: Annotated[float | None, typer.Option(help=_CONTEXT_HELP)] = None,
     align_heading: Annotated[bool, typer.Option(help="rotate samples to the target's heading")] = False,
     map_dir: MapOpt = None,
+    fold: FoldOpt = None,
+    workers: Annotated[
+        int | None,
+        typer.Option(
+            "--workers",
+            min=1,
+            help="processes converting raw files (default: every core; ngsim: one, its parser is threaded); "
+            "the output is the same for any number",
+        ),
+    ] = None,
 ) -> None:
-    """Convert raw files into parquet point-set shards and print a summary."""
+    """Convert raw files (a directory, an archive or files) into the prepared cache and print a summary."""
     from ust_bench.bench.runner import make_datamodule
 
     try:
@@ -131,6 +162,8 @@ def prepare_cmd(
             align_heading=align_heading,
             cache=out_dir,
             map_dir=map_dir,
+            fold=fold,
+            workers=workers,
         )
         prepare_with_progress(dm, show=True)
     except USER_ERRORS as e:
@@ -188,7 +221,7 @@ def train_cmd(
     devices: Annotated[str, typer.Option(help="Lightning devices")] = "1",
     num_nodes: Annotated[int, typer.Option(help="Lightning num_nodes")] = 1,
     strategy: Annotated[str, typer.Option(help="Lightning strategy (auto, ddp, ...)")] = "auto",
-    context_range: Annotated[float | None, typer.Option(help="neighbour range (m; ngsim: ft, 90 or 180)")] = None,
+    context_range: Annotated[float | None, typer.Option(help=_CONTEXT_HELP)] = None,
     align_heading: Annotated[bool, typer.Option(help="heading-aligned target frame")] = False,
     augment_rotation: Annotated[bool, typer.Option(help="random-rotation augmentation")] = True,
     target_branch: Annotated[bool, typer.Option(help="pool the target's own points separately too")] = True,
@@ -198,13 +231,25 @@ def train_cmd(
     schedule: Annotated[str, typer.Option(help="constant (paper) | cosine")] = "constant",
     limit_train_batches: Annotated[int | None, typer.Option(help="batches per epoch (quick runs)")] = None,
     progress: Annotated[bool, typer.Option(help="show a progress bar")] = True,
+    fold: Annotated[
+        str | None, typer.Option(help=f"{_FOLD_DATASETS}: the fold to train (its test scene held out), or all-folds")
+    ] = None,
+    num_modes: Annotated[int | None, typer.Option(help="K of a stochastic decoder (default: the dataset's)")] = None,
 ) -> None:
-    """Train UST (or the LSTM baseline) and print the checkpoint path."""
-    from ust_bench.bench.runner import class_weights, make_datamodule, train
+    """Train UST (or the LSTM baseline) and print the checkpoint path.
+
+    ``--fold all-folds`` trains every fold in turn under ``--out/<fold>`` (a finished fold is kept, an interrupted one
+    resumed), then scores each fold's best-on-validation checkpoint once on its test scene and prints the folds'
+    table with their mean.
+    """
+    from ust_bench.bench.runner import ALL_FOLDS, class_weights, make_datamodule, train
     from ust_bench.models.decoders import DECODERS
 
     if (raw is None) == (data is None):
         fail("give exactly one of --raw or --data")
+    if fold == ALL_FOLDS:
+        _train_all_folds(dict(locals()))
+        return
     try:
         dm = make_datamodule(
             dataset.value,
@@ -216,6 +261,7 @@ def train_cmd(
             augment_rotation=augment_rotation,
             seed=seed,
             map_dir=map_dir,
+            fold=fold,
         )
         if raw is not None:
             prepare_with_progress(dm)
@@ -230,7 +276,7 @@ def train_cmd(
                 f"{decoder_name!r} decoder cannot run; falling back to the map-free 'variety' decoder (K = 6)."
             )
             decoder_name = "variety"
-        run_dir = out or paths.runs_root() / f"{dataset.value}-{network.value}-{decoder_name}-s{seed}"
+        run_dir = out or paths.runs_root() / f"{dataset.value}-{network.value}-{decoder_name}-s{seed}" / (fold or "")
         model_kw = {
             "network": network.value,
             "decoder": decoder_name,
@@ -242,6 +288,8 @@ def train_cmd(
             "schedule": schedule,
             "context_range": dm.context_option(),
             "align_heading": dm.entry.store.align_heading(dm.params),
+            "num_modes": num_modes or dm.spec.num_modes,
+            "fold": fold or "",
         }
         dev: int | str = int(devices) if devices.isdigit() else devices
         result = train(
@@ -262,6 +310,117 @@ def train_cmd(
     score = "n/a" if result.best_score is None else f"{result.best_score:.4f}"
     console.print(f"trained in {result.seconds:.1f} s; best val/{dm.spec.primary_metric} {score}")
     stdout.print(str(result.best))
+
+
+def _train_all_folds(args: dict[str, Any]) -> None:
+    """``train --fold all-folds``: every fold under ``<out>/<fold>`` (resumable), then each scored once on its test
+    scene (the checkpoint selected on the fold's validation split)."""
+    import inspect
+
+    from ust_bench.bench.runner import fold_checkpoint
+
+    args = {k: v for k, v in args.items() if k in inspect.signature(train_cmd).parameters}
+    spec = DATASETS[args["dataset"].value].spec
+    if not spec.folds:
+        fail(f"{spec.name} has no folds")
+    if args["data"] is not None:
+        fail("--fold all-folds prepares every fold: give --raw")
+    run_name = f"{spec.name}-{args['network'].value}-{args['decoder'].value}-s{args['seed']}"
+    base = args["out"] or paths.runs_root() / run_name
+    for fold in spec.folds:
+        run_dir = base / fold
+        if (run_dir / "run.json").is_file():
+            console.print(f"fold {fold}: already trained ({run_dir}), kept")
+            continue
+        resume = (run_dir / "checkpoints" / "last.ckpt").is_file()
+        console.print(f"fold {fold}: {'resuming' if resume else 'training'} in {run_dir}")
+        train_cmd(**(args | {"fold": fold, "out": run_dir, "resume": resume}))
+    for fold in spec.folds:  # fail before scoring anything if a fold has no checkpoint
+        fold_checkpoint(base, fold)
+    _eval_folds(args["dataset"], "all-folds", None, base, None, args["raw"], None, None, False, 256, True)
+
+
+def _eval_folds(
+    dataset: Any,
+    split: str,
+    fold: str | None,
+    checkpoint: Path | None,
+    baseline: Any,
+    raw: list[Path] | None,
+    data: Path | None,
+    metric: list[Any] | None,
+    as_json: bool,
+    batch_size: int,
+    record: bool,
+) -> None:
+    """``eval`` on a dataset with folds: ``--split <fold>`` (its test scene), ``--split all-folds`` (every fold and
+    the mean, Social-GAN's AVG), or ``--fold F --split train|val|test``. A checkpoint is only scored on the fold it
+    was trained on; for all folds, ``--checkpoint`` is the folds' run directory (``<dir>/<fold>/checkpoints``)."""
+    from ust_bench.bench.records import append_record, make_record, shape_metrics
+    from ust_bench.bench.runner import evaluate, fold_checkpoint, fold_mean, fold_runs, predictor_with_data, split_label
+
+    spec = DATASETS[dataset.value].spec
+    rows: list[tuple[str, str, dict[str, Any], int]] = []
+    try:
+        runs = fold_runs(spec, split, fold)
+        if len(runs) > 1 and data is not None:
+            raise ValueError(f"--split {split} prepares every fold: give --raw")
+        names = [m.value for m in metric] if metric else list(spec.metrics)
+        for f, s in runs:
+            ckpt = checkpoint
+            if checkpoint is not None and checkpoint.is_dir():
+                ckpt = fold_checkpoint(checkpoint, f)
+            elif checkpoint is not None and len(runs) > 1:
+                raise ValueError(f"--split {split} needs a checkpoint per fold: give their run directory")
+            model, name, info, dm = predictor_with_data(
+                dataset.value, ckpt, baseline.value if baseline else None, raw, data, None, fold=f
+            )
+            if raw is not None:
+                dm.prepare_data() if as_json else prepare_with_progress(dm)
+            dm.setup()
+            if hasattr(model, "fit"):  # nearest neighbour: its training set is the train split of the same data
+                model.fit(dm.loader("train", batch_size=batch_size))
+            values, count = evaluate(model, dm.loader(s, batch_size=batch_size), names)
+            if count == 0:
+                raise ValueError(f"fold {dm.fold}: no {s} samples (are its scene files among --raw?)")
+            label = split_label(dm.fold, s)
+            if record:
+                data_id, short = _data_label(raw, data), _short_label(raw, data)
+                append_record(make_record(dataset.value, name, label, data_id, short, values, count, info))
+            rows.append((label, name, values, count))
+    except USER_ERRORS as e:
+        fail(_message(e))
+    shaped = {label: shape_metrics(values, spec) | {"count": count} for label, _, values, count in rows}
+    if len(rows) > 1:
+        shaped["avg"] = fold_mean(list(shaped.values()))
+    if as_json:
+        print(dumps(shaped if len(rows) > 1 else shaped[rows[0][0]]))
+        return
+    keys = [k for k in next(iter(shaped.values())) if not isinstance(shaped[rows[0][0]][k], dict)]
+    t = Table(title=f"{rows[0][1]} on {dataset.value} (ADE/FDE in m; min_*_20: best of 20)")
+    t.add_column("split")
+    for k in keys:
+        t.add_column(k, justify="right")
+    for label, vals in shaped.items():
+        t.add_row(label, *(f"{vals[k]:,}" if isinstance(vals[k], int) else f"{vals[k]:.4f}" for k in keys))
+    stdout.print(t)
+
+
+def _score_test_input(
+    model: Any, name: str, dm: Any, raw: list[Path], gt: Path, considered: Path | None
+) -> tuple[dict, int, str]:
+    """``eval --gt``: predict the test input, write the submission, score it with the official file scorer."""
+    import re
+
+    from ust_bench.bench.runner import score_submission
+
+    if hasattr(model, "fit"):
+        raise ValueError(f"{name} needs a training split to fit; it cannot score a test input alone")
+    slug = re.sub(r"[^A-Za-z0-9_.-]+", "_", name)
+    out = paths.results_root() / "submissions" / f"{dm.spec.name}-{slug}-{time.strftime('%Y%m%d-%H%M%S')}"
+    values, count = score_submission(model, dm, raw[0] if len(raw) == 1 else list(raw), gt, out, considered)
+    console.print(f"submission written to {out}")
+    return values, count, "test"
 
 
 def _data_label(raw: list[Path] | None, data: Path | None) -> str:
@@ -285,13 +444,26 @@ def eval_cmd(
     raw: RawOpt = None,
     data: DataOpt = None,
     map_dir: MapOpt = None,
-    split: Annotated[str, typer.Option(help="train | val | test | all")] = "val",
+    split: Annotated[
+        str, typer.Option(help=f"train | val | test | all; {_FOLD_DATASETS}: also a fold (its test scene) | all-folds")
+    ] = "val",
+    fold: FoldOpt = None,
     metric: Annotated[list[MetricName] | None, typer.Option("--metric", help="metrics (repeatable)")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="print one JSON object")] = False,
     batch_size: Annotated[int, typer.Option()] = 256,
     record: Annotated[bool, typer.Option(help="append a record under results/")] = True,
+    gt: Annotated[
+        Path | None, typer.Option(help="score --raw (the test input) against this ground truth, official scorer")
+    ] = None,
+    considered: Annotated[
+        Path | None, typer.Option(help=_scorer_help("considered", "with --gt, considered objects"))
+    ] = None,
 ) -> None:
-    """Evaluate a checkpoint or a baseline on a split; prints a table (or JSON) and records the result."""
+    """Evaluate a checkpoint or a baseline on a split; prints a table (or JSON) and records the result.
+
+    With ``--gt`` the ``--raw`` files are the test input: the model predicts them, the submission is written (under
+    ``results/submissions/``) and scored by the dataset's official file scorer, and the record's split is ``test``.
+    """
     from ust_bench.bench.records import append_record, make_record, shape_metrics
     from ust_bench.bench.runner import evaluate, predictor_with_data
 
@@ -300,20 +472,29 @@ def eval_cmd(
     if (raw is None) == (data is None):
         fail("give exactly one of --raw or --data")
     spec = DATASETS[dataset.value].spec
+    if spec.folds or split == "all-folds":  # --split <fold> | all-folds, a checkpoint per fold
+        _eval_folds(dataset, split, fold, checkpoint, baseline, raw, data, metric, as_json, batch_size, record)
+        return
+    if gt is not None and raw is None:
+        fail("--gt scores the test input: give it with --raw")
     try:
         model, name, info, dm = predictor_with_data(
             dataset.value, checkpoint, baseline.value if baseline else None, raw, data, map_dir
         )
-        if raw is not None:
+        if gt is not None:
+            values, count, split = _score_test_input(model, name, dm, raw, gt, considered)
+            info = info | {"gt": str(gt)}
+        elif raw is not None:
             if as_json:
                 dm.prepare_data()
             else:
                 prepare_with_progress(dm)
-        dm.setup()
-        names = [m.value for m in metric] if metric else list(spec.metrics)
-        if hasattr(model, "fit"):  # nearest neighbour: its training set is the train split of the same data
-            model.fit(dm.loader("train", batch_size=batch_size))
-        values, count = evaluate(model, dm.loader(split, batch_size=batch_size), names)
+        if gt is None:
+            dm.setup()
+            names = [m.value for m in metric] if metric else list(spec.metrics)
+            if hasattr(model, "fit"):  # nearest neighbour: its training set is the train split of the same data
+                model.fit(dm.loader("train", batch_size=batch_size))
+            values, count = evaluate(model, dm.loader(split, batch_size=batch_size), names)
     except USER_ERRORS as e:
         fail(_message(e))
     if record:
@@ -359,14 +540,33 @@ def predict_cmd(
         stdout.print(str(p))
 
 
+@app.command("export")
+def export_cmd(
+    checkpoint: Annotated[Path, typer.Option(help="a trained UST checkpoint")],
+    fmt: Annotated[ExportFormat, typer.Option("--format", help="torchscript (torch alone) or onnx (the onnx extra)")],
+    out_file: Annotated[Path, typer.Option("--out", help="file to write")],
+) -> None:
+    """Write the encoder and decoder as one TorchScript or ONNX file: (points, point_sample, hist, hist_mask[, noise])
+    -> (traj, prob)."""
+    from ust_bench.bench.export import export_checkpoint
+
+    try:
+        path = export_checkpoint(checkpoint, fmt.value, out_file)
+    except (*USER_ERRORS, ImportError) as e:  # ImportError: the onnx extra is missing (the message says how)
+        fail(_message(e))
+    stdout.print(str(path))
+
+
 @app.command("score")
 def score_cmd(
     fmt: Annotated[ScoreFormat, typer.Argument(metavar="DATASET", help="leaderboard format")],
-    result: Annotated[Path | None, typer.Option(help="apolloscape: result file (5 columns)")] = None,
-    gt: Annotated[Path | None, typer.Option(help="ground truth: 5-column file, or argoverse CSV directory")] = None,
-    considered: Annotated[Path | None, typer.Option(help="apolloscape: considered_objects.txt")] = None,
-    pred: Annotated[Path | None, typer.Option(help="argoverse: predictions .npz")] = None,
-    k: Annotated[int, typer.Option(help="argoverse: modes kept (6 leaderboard, 1)")] = 6,
+    result: Annotated[Path | None, typer.Option(help=_scorer_help("result", "the result file"))] = None,
+    gt: Annotated[
+        Path | None, typer.Option(help="the ground truth (file or directory, as the dataset's scorer reads)")
+    ] = None,
+    considered: Annotated[Path | None, typer.Option(help=_scorer_help("considered", "considered objects file"))] = None,
+    pred: Annotated[Path | None, typer.Option(help=_scorer_help("pred", "predictions .npz"))] = None,
+    k: Annotated[int, typer.Option(help=_scorer_help("pred", "modes kept (6 leaderboard, 1)"))] = 6,
     as_json: Annotated[bool, typer.Option("--json", help="print one JSON object")] = False,
 ) -> None:
     """Score leaderboard-format files exactly as the official evaluator does."""
@@ -418,9 +618,21 @@ def plot_cmd(
 @app.command("table")
 def table_cmd(
     dataset: Annotated[DatasetName | None, typer.Argument(help="one dataset (default: every table with data)")] = None,
+    markdown: Annotated[bool, typer.Option("--markdown", help="print GitHub markdown instead of a rich table")] = False,
+    as_csv: Annotated[bool, typer.Option("--csv", help="print CSV instead of a rich table")] = False,
 ) -> None:
     """Render the paper's tables: published rows beside our measured ones (from results/)."""
     from ust_bench.bench.records import read_records
+    from ust_bench.bench.tables import to_csv, to_markdown
+
+    if markdown and as_csv:
+        fail("give at most one of --markdown and --csv")
+
+    def show(table: Table) -> None:
+        if markdown or as_csv:
+            sys.stdout.write((to_markdown if markdown else to_csv)(table) + "\n")
+        else:
+            stdout.print(table)
 
     tables = {k: e.leaderboard.table for k, e in DATASETS.items() if e.leaderboard is not None}
     names = [dataset.value] if dataset else list(tables)
@@ -434,19 +646,19 @@ def table_cmd(
             fail(str(e))
         if dataset is None and not records:
             continue
-        stdout.print(tables[name](records))
+        show(tables[name](records))
         shown += 1
     if not shown:
         stdout.print(f"no results yet under {paths.results_root()}; run `ust-bench eval` first. Published tables:")
         for name in tables:
-            stdout.print(tables[name]([]))
+            show(tables[name]([]))
 
 
 @app.command("demo")
 def demo_cmd(
     workdir: Annotated[Path | None, typer.Option(help="where the synthetic data and run go")] = None,
     epochs: Annotated[int, typer.Option(help="UST training epochs (ApolloScape format)")] = 20,
-    argoverse_epochs: Annotated[int, typer.Option(help="centerline-decoder epochs; 0 skips that part")] = 10,
+    lane_epochs: Annotated[int, typer.Option(help="epochs of the lane-map part (centerline decoder); 0 skips it")] = 10,
     seed: Annotated[int, typer.Option()] = 0,
 ) -> None:
     """The main job on the embedded synthetic default: synthesise, prepare, train UST, evaluate UST and CV."""
@@ -455,7 +667,7 @@ def demo_cmd(
     seconds = run_demo(
         workdir or paths.home() / "demo",
         epochs=epochs,
-        argoverse_epochs=argoverse_epochs,
+        lane_epochs=lane_epochs,
         seed=seed,
         console=console,
         out=stdout,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -13,14 +14,14 @@ class InputError(ValueError):
     """Bad input: names the file, the 1-based line (or row) and the field that is wrong.
 
     Args:
-        path: the offending file or directory.
+        path: the offending file or directory, or an archive member (``archive!member``, kept as its label).
         line: 1-based line or row number, or None when the whole file is at fault.
         field: the column or field name, or None.
         message: what is wrong.
     """
 
-    def __init__(self, path: str | Path, line: int | None, field: str | None, message: str) -> None:
-        self.path = Path(path)
+    def __init__(self, path: object, line: int | None, field: str | None, message: str) -> None:
+        self.path = Path(path) if isinstance(path, (str, os.PathLike)) else Path(str(path))
         self.line = line
         self.field = field
         self.message = message
@@ -30,6 +31,10 @@ class InputError(ValueError):
         if field is not None:
             where += f" [{field}]"
         super().__init__(f"{where}: {message}")
+
+    def __reduce__(self) -> tuple[type, tuple[Path, int | None, str | None, str]]:
+        # pickled by its parts (a pool worker's error is re-raised in the parent), not by the formatted message
+        return type(self), (self.path, self.line, self.field, self.message)
 
 
 def first_duplicate(key: np.ndarray) -> tuple[int, int] | None:
@@ -58,7 +63,10 @@ class SkipRecording(Exception):  # noqa: N818 - a control-flow signal, not an er
         path: the raw file, when known.
     """
 
-    def __init__(self, reason: str, path: str | Path | None = None) -> None:
+    def __init__(self, reason: str, path: object = None) -> None:
         self.reason = reason
-        self.path = Path(path) if path is not None else None
+        self.path = None if path is None else Path(path) if isinstance(path, (str, os.PathLike)) else Path(str(path))
         super().__init__(reason if path is None else f"{self.path}: skipped: {reason}")
+
+    def __reduce__(self) -> tuple[type, tuple[str, Path | None]]:
+        return type(self), (self.reason, self.path)

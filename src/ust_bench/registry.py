@@ -22,11 +22,16 @@ DECODERS: Final[dict[str, str]] = {
 #: Baseline name -> ("module:Class", trainable).
 BASELINES: Final[dict[str, tuple[str, bool]]] = {
     "cv": ("ust_bench.models.baselines:ConstantVelocity", False),  # last two observed points; the default CV
+    "cv_mean": ("ust_bench.models.baselines:MeanVelocity", False),  # Argoverse's official CV: mean displacement
+    "linear": ("ust_bench.models.baselines:LeastSquaresLine", False),  # Social-GAN's Linear: least-squares line
     "cv_kf": ("ust_bench.models.baselines:KalmanCV", False),  # the paper's Kalman reading, untuned noise
     "lstm": ("ust_bench.models.baselines:HistoryLSTM", True),  # no social context
     "nn_map": ("ust_bench.models.map_baselines:NNMap", False),  # k-NN in the centerlines' frames (needs fit)
     "lstm_map": ("ust_bench.models.map_baselines:LSTMMap", True),  # history-only LSTM in the centerlines' frames
 }
+
+#: Formats of ``ust-bench export`` (``models/export.py``): TorchScript runs with torch alone, ONNX with onnxruntime.
+EXPORT_FORMATS: Final[tuple[str, ...]] = ("torchscript", "onnx")
 
 #: Networks the LightningModule trains: UST itself, or a trainable baseline.
 NETWORKS: Final[tuple[str, ...]] = ("ust", *(k for k, (_, trainable) in BASELINES.items() if trainable))
@@ -43,6 +48,11 @@ METRICS: Final[tuple[str, ...]] = (
     "min_fde",
     "miss_rate",
     "rmse",
+    "min_ade_20",  # Social-GAN best of 20, chosen per window (ETH/UCY)
+    "min_fde_20",
+    "min_ade_20_ped",  # best of 20 chosen per pedestrian (the papers after Social-GAN)
+    "min_fde_20_ped",
+    "windows",  # distinct windows scored (a count, reported beside them)
 )
 
 

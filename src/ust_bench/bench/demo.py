@@ -46,7 +46,7 @@ def run_demo(
     work: Path,
     *,
     epochs: int,
-    argoverse_epochs: int,
+    lane_epochs: int,
     seed: int,
     console: Console,
     out: Console,
@@ -57,7 +57,7 @@ def run_demo(
     Args:
         work: where the synthetic data, caches and runs go (its demo folders are replaced).
         epochs: UST epochs on the ApolloScape-format data.
-        argoverse_epochs: centerline-decoder epochs (0 skips the Argoverse part).
+        lane_epochs: epochs of the lane-map part, the centerline decoder on Argoverse-format data (0 skips it).
         seed: seeds the data and the training.
         console: progress and rules (stderr).
         out: tables and the summary line (stdout).
@@ -99,8 +99,8 @@ def run_demo(
         f"vehicles, where the leader's braking is only visible in the context: ADE {ust['ade_vehicle']:.3f} vs "
         f"{cv['ade_vehicle']:.3f}. Test submission scored WSADE {scores['wsade']:.3f}, WSFDE {scores['wsfde']:.3f}."
     )
-    if argoverse_epochs > 0:
-        _demo_argoverse(work, argoverse_epochs, seed, console, out, prepare)
+    if lane_epochs > 0:
+        _demo_argoverse(work, lane_epochs, seed, console, out, prepare)
     return time.perf_counter() - t0
 
 

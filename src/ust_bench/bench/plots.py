@@ -12,10 +12,12 @@ atomically (a temporary file in the same directory, then ``os.replace``).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
 
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
@@ -89,6 +91,56 @@ def plot_scene(
             negative, not finite or all zero.
     """
     out = Path(out)
+    scene = _checked_scene(history, future, predictions, probs, lanes, neighbours, context)
+    fig = Figure(figsize=(6.4, 6.4), dpi=dpi)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    _frame_axes(ax, scene)
+    _draw_lanes(ax, scene.lanes)
+    _draw_others(ax, scene.neighbours, scene.context)
+    _draw_predictions(ax, scene.preds, scene.p, labelled=probs is not None)
+    _draw_target(ax, scene.hist, scene.fut)
+    _finish_axes(ax, scene, title)
+    fig.tight_layout()
+
+    with atomic_open(out, "wb") as fh:
+        fig.savefig(fh, format="png", dpi=dpi)
+    return out
+
+
+@dataclass(frozen=True)
+class _Scene:
+    """The validated arrays of one figure, float64, m.
+
+    Attributes:
+        hist: [Th, 2] target history.
+        fut: [Tf, 2] ground-truth future, or None.
+        preds: [K, Tf, 2] predicted futures.
+        p: [K] mode probabilities, normalised.
+        lanes: candidate centerlines, each [S, 2].
+        neighbours: other agents' tracks, each [T, 2].
+        context: [N, 2] context points, or None (also for an empty array).
+    """
+
+    hist: np.ndarray
+    fut: np.ndarray | None
+    preds: np.ndarray
+    p: np.ndarray
+    lanes: list[np.ndarray]
+    neighbours: list[np.ndarray]
+    context: np.ndarray | None
+
+
+def _checked_scene(
+    history: np.ndarray,
+    future: np.ndarray | None,
+    predictions: np.ndarray,
+    probs: np.ndarray | None,
+    lanes: Sequence[np.ndarray],
+    neighbours: Sequence[np.ndarray] | None,
+    context: np.ndarray | None,
+) -> _Scene:
+    """Check the shapes and probabilities of :func:`plot_scene`'s inputs (ValueError) and convert them."""
     hist = _as_xy("history", history)
     if not np.isfinite(hist).all(axis=1).any():
         raise ValueError("history has no finite position")
@@ -109,11 +161,12 @@ def plot_scene(
     lane_arrs = [_as_xy(f"lanes[{i}]", ln) for i, ln in enumerate(lanes)]
     nb_arrs = [_as_xy(f"neighbours[{i}]", nb) for i, nb in enumerate(neighbours or [])]
     ctx = None if context is None or len(context) == 0 else _as_xy("context", context)
+    return _Scene(hist=hist, fut=fut, preds=preds, p=p, lanes=lane_arrs, neighbours=nb_arrs, context=ctx)
 
-    fig = Figure(figsize=(6.4, 6.4), dpi=dpi)
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot(1, 1, 1)
-    focus = [hist, preds.reshape(-1, 2)] + ([fut] if fut is not None else [])
+
+def _frame_axes(ax: Axes, scene: _Scene) -> None:
+    """Square limits around the history and the true and predicted futures; background and grid."""
+    focus = [scene.hist, scene.preds.reshape(-1, 2)] + ([scene.fut] if scene.fut is not None else [])
     (x0, x1), (y0, y1) = _view(np.concatenate(focus))
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
@@ -122,6 +175,9 @@ def plot_scene(
     ax.grid(True, color="#e6e6e6", linewidth=0.6)
     ax.set_axisbelow(True)
 
+
+def _draw_lanes(ax: Axes, lane_arrs: list[np.ndarray]) -> None:
+    """Candidate centerlines: a wide faint band, a dashed centre line and an arrow for the direction of travel."""
     for i, ln in enumerate(lane_arrs):
         ax.plot(ln[:, 0], ln[:, 1], color=_LANE, linewidth=7.0, alpha=0.18, solid_capstyle="round", zorder=1)
         ax.plot(ln[:, 0], ln[:, 1], color=_LANE, linewidth=1.0, linestyle=(0, (5, 4)), zorder=2)
@@ -135,6 +191,10 @@ def plot_scene(
                 arrowprops={"arrowstyle": "-|>", "color": _LANE, "lw": 1.0, "mutation_scale": 12},
                 zorder=2,
             )
+
+
+def _draw_others(ax: Axes, nb_arrs: list[np.ndarray], ctx: np.ndarray | None) -> None:
+    """Other agents: their tracks ending in a dot, and the encoder's context points."""
     for nb in nb_arrs:
         ax.plot(nb[:, 0], nb[:, 1], color=_NEIGHBOUR, linewidth=1.2, zorder=3)
         last = nb[np.isfinite(nb).all(axis=1)]
@@ -144,6 +204,10 @@ def plot_scene(
     if ctx is not None:
         ax.scatter(ctx[:, 0], ctx[:, 1], s=6, color=_NEIGHBOUR, edgecolors="none", zorder=3)
 
+
+def _draw_predictions(ax: Axes, preds: np.ndarray, p: np.ndarray, *, labelled: bool) -> None:
+    """The K modes, bolder with probability, the most likely on top (labelled with its probability if given)."""
+    k = preds.shape[0]
     order = np.argsort(p, kind="stable")  # least likely first, so the most likely is drawn on top
     p_max = float(p.max())
     for rank, m in enumerate(order):
@@ -159,7 +223,7 @@ def plot_scene(
         )
         ax.plot(*preds[m, -1], marker="o", markersize=3.5 + 2.5 * weight, color=_PREDICTION, alpha=0.3 + 0.7 * weight,
                 zorder=5 + rank / k)  # fmt: skip
-    if probs is not None:
+    if labelled:
         best = int(order[-1])
         ax.annotate(
             f"p={p[best]:.2f}",
@@ -170,6 +234,10 @@ def plot_scene(
             color="#1b5e20",
             zorder=8,
         )
+
+
+def _draw_target(ax: Axes, hist: np.ndarray, fut: np.ndarray | None) -> None:
+    """The ground-truth future ending in a star, then the history ending in a dot at the last observed position."""
     if fut is not None:
         ax.plot(fut[:, 0], fut[:, 1], color=_TRUTH, linewidth=1.8, zorder=6)  # on top, thinner: a mode on it shows
         ax.plot(*fut[-1], marker="*", markersize=11, color=_TRUTH, zorder=6)
@@ -177,17 +245,21 @@ def plot_scene(
     last = hist[np.isfinite(hist).all(axis=1)][-1]
     ax.plot(*last, marker="o", markersize=7, color=_HISTORY, markeredgecolor="white", zorder=7)
 
+
+def _finish_axes(ax: Axes, scene: _Scene, title: str) -> None:
+    """Legend of the layers drawn, axis labels and the title."""
+    k = scene.preds.shape[0]
     handles = [
         Line2D([], [], color=_HISTORY, linewidth=2.4, marker="o", markevery=[-1], label="observed history"),
         Line2D([], [], color=_PREDICTION, linewidth=2.4, label=f"predictions (K={k})"),
     ]
-    if lane_arrs:
+    if scene.lanes:
         handles.append(Line2D([], [], color=_LANE, linewidth=1.0, linestyle=(0, (5, 4)), label="candidate centerlines"))
-    if fut is not None:
+    if scene.fut is not None:
         handles.insert(1, Line2D([], [], color=_TRUTH, linewidth=1.8, marker="*", markevery=[-1], label="ground truth"))
-    if nb_arrs:
+    if scene.neighbours:
         handles.append(Line2D([], [], color=_NEIGHBOUR, linewidth=1.2, label="other agents"))
-    if ctx is not None:
+    if scene.context is not None:
         handles.append(
             Line2D([], [], color=_NEIGHBOUR, marker="o", markersize=3, linestyle="none", label="context points")
         )
@@ -197,11 +269,6 @@ def plot_scene(
     ax.ticklabel_format(useOffset=False, style="plain")
     if title:
         ax.set_title(title, fontsize=10)
-    fig.tight_layout()
-
-    with atomic_open(out, "wb") as fh:
-        fig.savefig(fh, format="png", dpi=dpi)
-    return out
 
 
 def plot_sample(model: Any, batch: Any, out: Path, *, title: str = "", context: bool = True) -> Path:

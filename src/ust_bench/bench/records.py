@@ -101,7 +101,7 @@ def shape_metrics(values: dict[str, Any], spec: DatasetSpec) -> dict[str, Any]:
         per_step = values.pop("rmse")
         secs = {round((i + 1) * spec.dt, 6): v for i, v in enumerate(per_step)}
         shaped["rmse"] = {f"{int(s)}s": v for s, v in secs.items() if float(s).is_integer()}
-    if any(k.startswith("min_") or k == "miss_rate" for k in values):
+    if any(k in ("min_ade", "min_fde", "miss_rate") for k in values):  # argoverse-api's K (Social-GAN's is in the name)
         shaped["k"] = DEFAULT_K
     for k, v in values.items():
         for prefix in ("ade_", "fde_"):
@@ -117,3 +117,17 @@ def shape_metrics(values: dict[str, Any], spec: DatasetSpec) -> dict[str, Any]:
             else:
                 shaped[k] = v
     return shaped
+
+
+def flatten_scores(scores: dict[str, Any]) -> dict[str, Any]:
+    """A file scorer's nested result as record metric keys: ``{"ade": {"vehicle": x}}`` -> ``{"ade_vehicle": x}``
+    (the inverse of :func:`shape_metrics`' grouping); ``count`` and ``k`` are not metrics and are dropped."""
+    flat: dict[str, Any] = {}
+    for k, v in scores.items():
+        if k in ("count", "k"):
+            continue
+        if isinstance(v, dict):
+            flat |= {f"{k}_{sub}": x for sub, x in v.items()}
+        else:
+            flat[k] = v
+    return flat

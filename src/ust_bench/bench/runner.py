@@ -15,9 +15,11 @@ import torch
 from lightning.pytorch.callbacks import ModelCheckpoint, RichProgressBar
 from lightning.pytorch.loggers import CSVLogger
 
+from ust_bench.data.batch import Batch
 from ust_bench.data.datamodule import PointSetDataModule
+from ust_bench.data.spec import DatasetSpec
 from ust_bench.datasets import DATASETS, get_dataset
-from ust_bench.metrics import build_metrics, metric_kwargs
+from ust_bench.metrics import DEFAULT_K, build_metrics, metric_kwargs
 from ust_bench.models.baselines import BASELINES, build_baseline
 from ust_bench.models.forecaster import NETWORKS, Forecaster
 
@@ -34,11 +36,15 @@ def make_datamodule(
     seed: int = 0,
     cache: Path | None = None,
     map_dir: Path | None = None,
+    fold: str | None = None,
+    workers: int | None = None,
 ) -> PointSetDataModule:
-    """The datamodule of a registry dataset from the CLI's options (``context_range`` in the store's unit).
+    """The datamodule of a registry dataset from the CLI's options (``context_range`` in the store's unit;
+    ``workers`` converting processes, None for every core).
 
     Raises:
-        ValueError: an unknown dataset, or ``--map-dir`` for a dataset that takes none.
+        ValueError: an unknown dataset, ``--map-dir`` for a dataset that takes none, or a missing or unknown fold
+            (datasets with folds need one).
     """
     entry = get_dataset(dataset)
     if isinstance(raw, list):
@@ -53,6 +59,8 @@ def make_datamodule(
         augment_rotation=augment_rotation,
         seed=seed,
         map_dir=map_dir,
+        fold=fold,
+        workers=workers,
     )
 
 
@@ -231,7 +239,9 @@ DISPLAY_NAMES: dict[str, str] = {
     "lstm_map": "LSTM+map",
     "nn_map": "NN+map",
     "cv": "CV",
+    "cv_mean": "CV (mean velocity)",
     "cv_kf": "CV (Kalman)",
+    "linear": "Linear",
 }
 
 
@@ -272,18 +282,19 @@ def load_predictor(
 def evaluate(
     model: torch.nn.Module, loader: Any, metric_names: list[str], **metric_kw: Any
 ) -> tuple[dict[str, Any], int]:
-    """Score a model with registry metrics; returns ({name: value}, sample count)."""
+    """Score a model with registry metrics; returns ({name: value}, sample count). Counts stay ints."""
     fut_steps = loader.dataset.fut_steps
     metrics = build_metrics(metric_names, **(metric_kwargs(metric_names, fut_steps) | metric_kw))
     model.eval()
     count = 0
     for batch in loader:
         pred = model(batch)
-        metrics.update(pred.traj, batch.fut, batch.fut_mask, agent_type=batch.agent_type, prob=pred.prob)
+        traj = pred.traj  # [B, K, Tf, 2]
+        metrics.update(traj, batch.fut, batch.fut_mask, agent_type=batch.agent_type, prob=pred.prob, group=batch.group)
         count += batch.batch_size
     values = {}
     for k, v in metrics.compute().items():
-        values[k] = v.tolist() if v.dim() else float(v)
+        values[k] = v.tolist() if v.dim() else (int(v) if not v.is_floating_point() else float(v))
     return values, count
 
 
@@ -309,14 +320,30 @@ def predict_submission(
     with torch.no_grad():
         model.eval()
         for batch in loader:
-            pred = model(batch)
-            k = pred.traj.shape[1]
-            prob = pred.prob if pred.prob is not None else torch.full(pred.traj.shape[:2], 1.0 / k)
-            order = torch.argsort(prob, dim=1, descending=True, stable=True)  # most likely mode first
-            traj = torch.gather(pred.traj, 1, order[..., None, None].expand_as(pred.traj))  # [B, K, Tf, 2]
-            worlds.append(batch.to_world(traj).numpy())  # [B, K, Tf, 2] float64
-            probs.append(torch.gather(prob, 1, order).numpy())  # [B, K]
+            world, prob = predict_world(model, batch)  # [B, K, Tf, 2], [B, K]
+            worlds.append(world.numpy())
+            probs.append(prob.numpy())
     return board.write_submission(np.concatenate(worlds), np.concatenate(probs), ds.meta, dm.spec, out_dir)
+
+
+def predict_world(model: torch.nn.Module, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
+    """One batch of the predict path (``predict_submission``; timed by ``benchmarks/latency.py``): the model, its
+    modes ordered most likely first (uniform when it ranks none; a stable sort keeps their order), in world
+    coordinates.
+
+    Args:
+        model: a Batch -> Prediction module in eval mode (called as is: the caller disables autograd).
+        batch: a prepared batch.
+
+    Returns:
+        world: [B, K, Tf, 2] float64 world positions (m); prob: [B, K] in the same mode order.
+    """
+    pred = model(batch)
+    k = pred.traj.shape[1]
+    prob = pred.prob if pred.prob is not None else torch.full(pred.traj.shape[:2], 1.0 / k)  # [B, K]
+    order = torch.argsort(prob, dim=1, descending=True, stable=True)  # [B, K] most likely mode first
+    traj = torch.gather(pred.traj, 1, order[..., None, None].expand_as(pred.traj))  # [B, K, Tf, 2]
+    return batch.to_world(traj), torch.gather(prob, 1, order)  # [B, K, Tf, 2] float64, [B, K]
 
 
 def predictor_with_data(
@@ -326,15 +353,26 @@ def predictor_with_data(
     raw: list[Path] | Path | None,
     data: Path | None,
     map_dir: Path | None = None,
+    fold: str | None = None,
 ) -> tuple[torch.nn.Module, str, dict[str, Any], PointSetDataModule]:
     """A model (checkpoint or baseline) and a datamodule windowed as the checkpoint's training data was.
 
     Every recorded windowing value is honoured, a context range of 0 included (the context control); a checkpoint
-    that recorded none (or a baseline) gets the dataset's default.
+    that recorded none (or a baseline) gets the dataset's default. On a dataset with folds, ``fold`` defaults to the
+    checkpoint's, and a checkpoint is only ever scored on the fold it was trained on (the others' test scenes were
+    its training data).
+
+    Raises:
+        ValueError: a checkpoint trained on another fold than ``fold``.
     """
     spec = get_dataset(dataset).spec
     model, name, info = load_predictor(checkpoint, baseline, spec.hist_steps, spec.fut_steps)
     hp = info.get("hparams", {})
+    if spec.folds and checkpoint is not None:
+        trained = hp.get("fold") or None
+        if fold is not None and trained != fold:
+            raise ValueError(f"{checkpoint} was trained on fold {trained!r}, not {fold!r} (its held-out scene)")
+        fold = trained
     dm = make_datamodule(
         dataset,
         raw,
@@ -342,5 +380,112 @@ def predictor_with_data(
         context_range=hp.get("context_range"),
         align_heading=bool(hp.get("align_heading", False)),
         map_dir=map_dir,
+        fold=fold,
     )
     return model, name, info, dm
+
+
+#: ``eval --split all-folds``: every fold's test split, and their mean.
+ALL_FOLDS = "all-folds"
+
+
+def fold_runs(spec: DatasetSpec, split: str, fold: str | None) -> list[tuple[str | None, str]]:
+    """The (fold, split) pairs that eval's ``--split`` and ``--fold`` name.
+
+    On a dataset with folds, ``--split <fold>`` is that fold's held-out test scene (``--split eth`` is
+    ``--fold eth --split test``) and ``--split all-folds`` every fold's; otherwise ``(fold, split)`` as given.
+
+    Raises:
+        ValueError: a fold name or ``all-folds`` on a dataset without folds, or ``--split`` and ``--fold`` naming
+            different folds.
+    """
+    if split == ALL_FOLDS:
+        if not spec.folds:
+            raise ValueError(f"{spec.name} has no folds; --split {ALL_FOLDS} needs a dataset with folds")
+        if fold is not None:
+            raise ValueError(f"--split {ALL_FOLDS} scores every fold; drop --fold {fold}")
+        return [(f, "test") for f in spec.folds]
+    if split in spec.folds:
+        if fold not in (None, split):
+            raise ValueError(f"--split {split} is fold {split}'s test scene, but --fold says {fold}")
+        return [(split, "test")]
+    return [(fold, split)]
+
+
+def split_label(fold: str | None, split: str) -> str:
+    """A result record's split: the split, or with a fold the fold (its test scene) or ``<fold>/<split>``."""
+    if fold is None:
+        return split
+    return fold if split == "test" else f"{fold}/{split}"
+
+
+def fold_checkpoint(run_dir: Path, fold: str) -> Path:
+    """The checkpoint of one fold in a folds' run directory (``train --fold all-folds``): the one selected on the
+    fold's validation split, ``<run_dir>/<fold>/checkpoints/best.ckpt``.
+
+    Raises:
+        FileNotFoundError: the fold has no such checkpoint.
+    """
+    path = Path(run_dir) / fold / "checkpoints" / "best.ckpt"
+    if not path.is_file():
+        raise FileNotFoundError(f"fold {fold}: no {path} (train it with --fold {fold} --out {Path(run_dir) / fold})")
+    return path
+
+
+def fold_mean(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """The folds' average row: the mean of each metric over the folds (Social-GAN's AVG), counts summed."""
+    out: dict[str, Any] = {}
+    for key in rows[0]:
+        vals = [r[key] for r in rows]
+        if all(isinstance(v, int) for v in vals):
+            out[key] = sum(vals)
+        elif all(isinstance(v, (int, float)) for v in vals):
+            out[key] = sum(vals) / len(vals)
+    return out
+
+
+def score_submission(
+    model: torch.nn.Module,
+    dm: PointSetDataModule,
+    raw: Path | list[Path],
+    gt: Path,
+    out_dir: Path,
+    considered: Path | None = None,
+) -> tuple[dict[str, Any], int]:
+    """Predict the test input ``raw``, write the dataset's submission and score it with the official file scorer.
+
+    This is how the test rows are made: the exact leaderboard path (submission files, then the official semantics),
+    not the in-memory metrics.
+
+    Args:
+        model: a Batch -> Prediction module.
+        dm: the dataset's datamodule (windowing as the model was trained).
+        raw: the test input (e.g. ApolloScape's ``prediction_test.txt``).
+        gt: the ground truth (ApolloScape: ``prediction_gt.txt``; Argoverse: the sequence CSV directory).
+        out_dir: where the submission files go (kept, so a row can be audited).
+        considered: ApolloScape's ``considered_objects.txt``; default: the one the submission writer derives from
+            the input (the objects present in each sequence's last observed frame, the official rule).
+
+    Returns:
+        (metric name -> value, flattened as the record's metric keys, e.g. ``ade_vehicle``; scored sample count).
+
+    Raises:
+        ValueError: the dataset has no official file scorer.
+    """
+    from ust_bench.bench.records import flatten_scores
+
+    board = dm.entry.leaderboard
+    if board is None or board.score is None:
+        have = sorted(k for k, e in DATASETS.items() if e.leaderboard and e.leaderboard.score)
+        raise ValueError(f"no official file scorer for {dm.entry.name!r}; have: {have}")
+    written = predict_submission(model, dm, raw, out_dir)
+    options = {
+        "result": written[0],
+        "pred": written[0],
+        "gt": gt,
+        "considered": considered or (written[1] if len(written) > 1 else None),
+        "k": DEFAULT_K,
+    }
+    scores = board.score(options)
+    count = int(scores.get("count", len(dm.prediction_dataset(raw))))
+    return flatten_scores(scores), count

@@ -30,6 +30,8 @@ class Batch:
         lane_mask: [B, L] bool, which candidates exist, or None.
         oracle_lane: [B, S, 2] float32 the training-mode ("most likely") centerline, or None.
         has_oracle: [B] bool, whether ``oracle_lane`` exists, or None.
+        group: [B] int64 scene id within the split (samples sharing recording and last observed frame: one
+            Social-GAN window on ETH/UCY), for per-scene metrics; None when the data carries none.
     """
 
     points: torch.Tensor
@@ -46,6 +48,7 @@ class Batch:
     lane_mask: torch.Tensor | None = None
     oracle_lane: torch.Tensor | None = None
     has_oracle: torch.Tensor | None = None
+    group: torch.Tensor | None = None
 
     @property
     def batch_size(self) -> int:

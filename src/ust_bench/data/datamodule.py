@@ -16,9 +16,10 @@ import lightning as L
 from torch.utils.data import DataLoader, Dataset
 
 from ust_bench import paths
+from ust_bench.data.archives import as_source
 from ust_bench.data.centerlines import LaneParams
 from ust_bench.data.dataset import ContiguousShardSampler, EpochSampler, identity_collate
-from ust_bench.data.entry import DatasetEntry, Prepared, Progress
+from ust_bench.data.entry import DatasetEntry, Prepared, Progress, WindowingParams
 from ust_bench.data.shards import MANIFEST
 from ust_bench.errors import InputError
 
@@ -28,7 +29,8 @@ class PointSetDataModule(L.LightningDataModule):
 
     Args:
         entry: the dataset (``ust_bench.datasets.DATASETS[name]``).
-        raw: a raw directory, an archive, a file, or a list of them (converted on ``prepare_data``).
+        raw: a raw directory, an archive, a file, or a list of them or of archive members (converted on
+            ``prepare_data``).
         data_dir: an already prepared cache directory (``raw`` is then not needed).
         cache_root: where prepared datasets live (default ``paths.cache_root()``).
         params: windowing parameters; default: ``entry.store.params(spec, None, False)``.
@@ -39,6 +41,10 @@ class PointSetDataModule(L.LightningDataModule):
         map_dir: (datasets whose maps come from ``--map-dir``) the directory of map files. Without it no lane
             table is built and map-based decoders cannot run (the CLI says so and falls back).
         lane_params: candidate-centerline parameters (datasets with maps).
+        fold: the cross-validation fold of a dataset with folds (``spec.folds``, e.g. ETH/UCY's ``"eth"``):
+            the reader's split rule takes it, and it is part of the cache key. Required by such a dataset.
+        workers: processes that convert raw sources on ``prepare_data`` (None: every core, ``os.cpu_count()``;
+            1: this process only). The prepared data does not depend on it.
     """
 
     def __init__(
@@ -48,22 +54,30 @@ class PointSetDataModule(L.LightningDataModule):
         data_dir: Path | str | None = None,
         *,
         cache_root: Path | str | None = None,
-        params: Any = None,
+        params: WindowingParams | None = None,
         batch_size: int = 128,
         num_workers: int = 0,
         augment_rotation: bool = False,
         seed: int = 0,
         map_dir: Path | str | None = None,
         lane_params: LaneParams | None = None,
+        fold: str | None = None,
+        workers: int | None = None,
     ) -> None:
         super().__init__()
+        if entry.spec.folds and fold not in entry.spec.folds:
+            raise ValueError(
+                f"{entry.name} is split into folds: give a fold (--fold), one of {list(entry.spec.folds)}; got {fold!r}"
+            )
+        if fold is not None and not entry.spec.folds:
+            raise ValueError(f"{entry.name} has no folds; got fold {fold!r}")
         if raw is None and data_dir is None:
             raise ValueError("give raw files (raw=...) or a prepared directory (data_dir=...)")
         if map_dir is not None and (entry.maps is None or not entry.maps.needs_dir):
             raise ValueError(f"{entry.name} takes no --map-dir (it has no lane maps, or ships them beside the data)")
         self.entry = entry
         self.spec = entry.spec
-        self.raw = [Path(p) for p in raw] if isinstance(raw, list) else (Path(raw) if raw is not None else None)
+        self.raw = [as_source(p) for p in raw] if isinstance(raw, list) else (Path(raw) if raw is not None else None)
         self.data_dir = Path(data_dir) if data_dir is not None else None
         self.cache_root = Path(cache_root) if cache_root is not None else paths.cache_root()
         self.params = params if params is not None else entry.store.params(entry.spec, None, False)
@@ -73,6 +87,8 @@ class PointSetDataModule(L.LightningDataModule):
         self.seed = seed
         self.map_dir = Path(map_dir) if map_dir is not None else None
         self.lane_params = lane_params or LaneParams()
+        self.fold = fold
+        self.workers = workers
         self._datasets: dict[str, Dataset] = {}
         self._splits: dict[str, list[Path]] | None = None
         self._prepared: Path | None = None
@@ -85,7 +101,7 @@ class PointSetDataModule(L.LightningDataModule):
         if self._splits is None:
             if self.raw is None:
                 raise ValueError("no raw files: this datamodule was built from a prepared directory")
-            self._splits = self.entry.reader.split_files(self.entry.reader.discover(self.raw))
+            self._splits = self.entry.reader.splits(self.entry.reader.discover(self.raw), self.fold)
         return self._splits
 
     def has_maps(self) -> bool:
@@ -94,12 +110,14 @@ class PointSetDataModule(L.LightningDataModule):
         return maps is not None and (not maps.needs_dir or self.map_dir is not None)
 
     def extra(self) -> dict[str, Any]:
-        """Further conversion parameters (part of the cache key): the map source and lane parameters."""
+        """Further conversion parameters (part of the cache key): the fold, the map source and lane parameters."""
+        fold = {} if self.fold is None else {"fold": self.fold}
         if self.entry.maps is None:
-            return {}
+            return fold
         if not self.has_maps():
-            return {"maps": None}
-        return {"maps": str(self.map_dir) if self.map_dir else "beside-scenarios", "lanes": asdict(self.lane_params)}
+            return fold | {"maps": None}
+        maps = str(self.map_dir) if self.map_dir else "beside-scenarios"
+        return fold | {"maps": maps, "lanes": asdict(self.lane_params)}
 
     def lanes_hook(self) -> Any:
         """The map hook of the store's ``prepare`` (None without maps)."""
@@ -122,7 +140,10 @@ class PointSetDataModule(L.LightningDataModule):
         return self.entry.store.context_option(self.params)
 
     def run_prepare(
-        self, splits: dict[str, list[Path]] | None = None, params: Any = None, progress: Progress | None = None
+        self,
+        splits: dict[str, list[Path]] | None = None,
+        params: WindowingParams | None = None,
+        progress: Progress | None = None,
     ) -> Prepared:
         """Convert (or find cached) the sources; returns (directory, manifest, reused)."""
         return self.entry.store.prepare(
@@ -134,6 +155,7 @@ class PointSetDataModule(L.LightningDataModule):
             progress=progress,
             extra=self.extra(),
             lanes=self.lanes_hook(),
+            workers=self.workers,
         )
 
     def prepare(self, progress: Progress | None = None) -> Prepared:

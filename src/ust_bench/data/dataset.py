@@ -169,6 +169,7 @@ def gather_batch(d: SplitArrays, idx: np.ndarray, sample_id: np.ndarray, theta: 
         heading=torch.from_numpy(heading),
         lanes=None if lanes is None else torch.from_numpy(np.ascontiguousarray(lanes)),
         oracle_lane=None if oracle is None else torch.from_numpy(np.ascontiguousarray(oracle)),
+        group=None if d.group is None else torch.from_numpy(d.group[idx]),
         **lane_kw,
     )
 

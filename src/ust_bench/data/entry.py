@@ -16,7 +16,7 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 from ust_bench.data.spec import DatasetSpec
 
@@ -44,8 +44,8 @@ class Lazy:
         return getattr(importlib.import_module(self.module), self.name)(*args, **kwargs)
 
 
-#: A progress callback: called once per raw file (or archive member) done.
-Progress = Callable[[Path], None]
+#: A progress callback: called once per raw file (or archive member) done, in the calling process.
+Progress = Callable[[Any], None]
 #: A prepare result: (directory, manifest, reused).
 Prepared = tuple[Path, dict[str, Any], bool]
 
@@ -56,14 +56,37 @@ class Reader:
 
     Attributes:
         discover: ``--raw`` (a directory, an archive, a file or a list of them) -> the raw sources, sorted.
-        split_files: raw sources -> split name -> sources (the dataset's split rule, defined once).
+        split_files: raw sources -> split name -> sources (the dataset's split rule, defined once); a dataset with
+            folds (``DatasetSpec.folds``) takes ``(sources, fold)``.
         read: one raw source -> its recordings (for point-set shards); None when the dataset's store reads the
             files itself (NGSIM's lazily cut store).
+        split_aware: ``read`` takes ``(source, split)``: one file gives different recordings to different splits
+            (ETH/UCY cuts each training scene into a training and a validation part).
     """
 
     discover: Callable[[Any], list[Path]]
-    split_files: Callable[[list[Path]], dict[str, list[Path]]]
-    read: Callable[[Path], Sequence[Recording]] | None = None
+    split_files: Callable[..., dict[str, list[Path]]]
+    read: Callable[..., Sequence[Recording]] | None = None
+    split_aware: bool = False
+
+    def splits(self, files: list[Path], fold: str | None = None) -> dict[str, list[Path]]:
+        """The split rule applied to ``files``, for ``fold`` when the dataset has folds."""
+        return self.split_files(files) if fold is None else self.split_files(files, fold)
+
+
+class WindowingParams(Protocol):
+    """What every store's windowing parameters offer (frozen dataclasses, hashed into the cache key):
+    :class:`~ust_bench.data.windows.WindowParams` for point-set shards, NGSIM's ``HighwayWindowParams``."""
+
+    @property
+    def context_range(self) -> float:
+        """The neighbour range in metres."""
+        ...
+
+    @property
+    def min_future(self) -> int | None:
+        """Valid future steps a target needs (None: the spec's; 0 keeps test input)."""
+        ...
 
 
 class PreparedStore(ABC):
@@ -82,24 +105,29 @@ class PreparedStore(ABC):
     context_unit: str = "m"
 
     @abstractmethod
-    def params(self, spec: DatasetSpec, context_range: float | None, align_heading: bool) -> Any:
+    def params(self, spec: DatasetSpec, context_range: float | None, align_heading: bool) -> WindowingParams:
         """Windowing parameters from the CLI's options (``context_range`` in ``context_unit``; None: default)."""
 
     @abstractmethod
-    def context_option(self, params: Any) -> float:
+    def context_option(self, params: WindowingParams) -> float:
         """The context range of ``params`` as :meth:`params` takes it back (recorded in checkpoints)."""
 
     @abstractmethod
     def default_context(self, spec: DatasetSpec) -> float:
         """The default context range, in ``context_unit``."""
 
-    def align_heading(self, params: Any) -> bool:
+    def align_heading(self, params: WindowingParams) -> bool:
         """Whether ``params`` rotate samples to the target heading (recorded in checkpoints)."""
         return bool(getattr(params, "align_heading", False))
 
     @abstractmethod
     def directory(
-        self, cache_root: Path, spec: DatasetSpec, params: Any, splits: dict[str, list[Path]], extra: dict[str, Any]
+        self,
+        cache_root: Path,
+        spec: DatasetSpec,
+        params: WindowingParams,
+        splits: dict[str, list[Path]],
+        extra: dict[str, Any],
     ) -> Path:
         """The deterministic cache directory of these sources and parameters (without preparing)."""
 
@@ -110,21 +138,23 @@ class PreparedStore(ABC):
         reader: Reader,
         splits: dict[str, list[Path]],
         cache_root: Path,
-        params: Any,
+        params: WindowingParams,
         *,
         progress: Progress | None = None,
         extra: dict[str, Any] | None = None,
         lanes: Callable[..., Any] | None = None,
+        workers: int | None = None,
     ) -> Prepared:
-        """Convert (or find cached) the sources; returns (directory, manifest, reused)."""
+        """Convert (or find cached) the sources on ``workers`` processes (None: every core; 1: this process only);
+        returns (directory, manifest, reused). The output does not depend on ``workers``."""
 
     @abstractmethod
     def open(
-        self, directory: Path, names: list[str], params: Any, spec: DatasetSpec, *, augment: bool, seed: int
+        self, directory: Path, names: list[str], params: WindowingParams, spec: DatasetSpec, *, augment: bool, seed: int
     ) -> Dataset:
         """The prepared splits ``names`` of ``directory`` as one torch Dataset (batches from ``__getitems__``)."""
 
-    def prediction_params(self, params: Any) -> Any:
+    def prediction_params(self, params: WindowingParams) -> WindowingParams:
         """The parameters that window raw *input* files (targets without a future kept); default: unchanged."""
         return params
 

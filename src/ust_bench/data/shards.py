@@ -6,9 +6,15 @@ Layout of one prepared dataset (``<cache_root>/<dataset>/v<SCHEMA_VERSION>-<hash
     <split>/part-00000.parquet   one row per sample (schema.sample_schema), row groups of ``ROW_GROUP`` samples
 
 The hash covers the schema version, the dataset, every conversion parameter and the identity (path, size,
-mtime) of every source file, so changing any of them never reuses a stale cache. Everything is first written
-to a sibling temporary directory that is renamed into place only when complete: an interrupted prepare leaves
-no directory that looks prepared, and preparing the same input again is a no-op.
+mtime) of every source file (for an archive member: the archive's, plus the member's name and size), so changing
+any of them never reuses a stale cache. Everything is first written to a sibling temporary directory that is
+renamed into place only when complete: an interrupted prepare leaves no directory that looks prepared, and
+preparing the same input again is a no-op. A prepare killed outright (``kill -9``) cannot clean up its staging
+directory; the next prepare of the same dataset removes it once its process is gone (:func:`sweep_stale`).
+
+``prepare`` reads the sources on every core (:func:`~ust_bench.data.pool.ordered_map`): workers read and window
+one source each, the parent writes their results in source order, so the shards are the same, byte for byte, for
+any number of workers.
 """
 
 from __future__ import annotations
@@ -17,10 +23,11 @@ import contextlib
 import hashlib
 import json
 import os
+import re
 import shutil
 import time
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Final
 
@@ -28,7 +35,9 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from ust_bench.data.archives import Source, identity, prefetch, sort_sources, source_key
 from ust_bench.data.centerlines import LANE_TABLE_PREFIX, LaneArrays, read_lane_table
+from ust_bench.data.pool import ordered_map, resolve_workers
 from ust_bench.data.schema import NUM_POINT_FIELDS, SCHEMA_VERSION, sample_schema
 from ust_bench.data.spec import AgentType, DatasetSpec
 from ust_bench.data.windows import Recording, SampleArrays, WindowParams, window_recording
@@ -88,27 +97,36 @@ def to_table(arrays: SampleArrays, spec: DatasetSpec, first_id: int = 0) -> pa.T
     return pa.Table.from_arrays([cols[f.name] for f in schema], schema=schema)
 
 
-def source_identity(files: Iterable[Path]) -> list[dict[str, Any]]:
-    """Path, size and mtime of each source file: what the cache key and the manifest record."""
-    out = []
-    for p in files:
-        st = Path(p).stat()
-        out.append({"path": str(Path(p).resolve()), "size": st.st_size, "mtime_ns": st.st_mtime_ns})
-    return out
+def source_identity(files: Iterable[Source]) -> list[dict[str, Any]]:
+    """Path, size and mtime of each source (:func:`~ust_bench.data.archives.identity`): what the cache key and the
+    manifest record."""
+    return [identity(p) for p in files]
 
 
 def cache_key(
-    spec: DatasetSpec, params: WindowParams, splits: dict[str, list[Path]], extra: dict[str, Any] | None = None
+    spec: DatasetSpec,
+    params: WindowParams,
+    splits: dict[str, list[Source]],
+    extra: dict[str, Any] | None = None,
+    *,
+    identities: dict[Source, dict[str, Any]] | None = None,
 ) -> str:
     """A hash of everything a prepared dataset depends on: schema, spec, parameters, and which source file (with
-    its size and mtime) goes to which split."""
+    its size and mtime) goes to which split. ``identities`` may give the sources' identities already taken."""
+    if identities is not None:
+        ident: dict[str, Any] = {s: [identities[p] for p in sort_sources(ps)] for s, ps in sorted(splits.items())}
+    else:
+        ident = {split: source_identity(sort_sources(paths)) for split, paths in sorted(splits.items())}
     payload = {
         "schema_version": SCHEMA_VERSION,
         "spec": {k: (sorted(v) if isinstance(v, frozenset) else v) for k, v in asdict(spec).items() if k != "type_map"}
         | {"type_map": {str(k): int(v) for k, v in spec.type_map.items()}},
         "params": asdict(params),
         "extra": extra or {},
-        "splits": {split: source_identity(sorted(paths)) for split, paths in sorted(splits.items())},
+        # samples are stored in sorted source order across splits (Argoverse 1 used numeric file order before):
+        # a directory prepared in the old order must not be taken for this one
+        "order": "sorted-sources",
+        "splits": ident,
     }
     blob = json.dumps(payload, sort_keys=True, default=str).encode()
     return hashlib.sha256(blob).hexdigest()[:16]
@@ -118,15 +136,61 @@ def cache_dir(cache_root: Path, spec: DatasetSpec, key: str) -> Path:
     return Path(cache_root) / spec.name / f"v{SCHEMA_VERSION}-{key}"
 
 
+#: Staging (``.<final>.tmp-<pid>-<ns>``) and swapped-out (``.<final>.old-<pid>``) directories of ``staged_dir``.
+_STAGING = re.compile(r"^\..+\.(?:tmp-(?P<tmp>\d+)-\d+|old-(?P<old>\d+))$")
+
+
+def _pid_alive(pid: int) -> bool:
+    """Whether a process ``pid`` exists (signal 0 checks without signalling; another user's process exists too)."""
+    if pid <= 0:
+        return True  # not ours to judge
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def sweep_stale(dataset_dir: Path) -> list[Path]:
+    """Remove the staging directories in ``dataset_dir`` that a killed prepare left, i.e. whose process is gone.
+
+    A staging directory is named after the pid that writes it (:func:`staged_dir`); one whose pid is alive is never
+    touched, whatever its age (it may be a prepare running now). The check is by pid on this machine, so a cache
+    directory shared by several machines should not be prepared into from more than one at a time.
+
+    Args:
+        dataset_dir: ``<cache_root>/<dataset>``.
+
+    Returns:
+        The directories removed.
+    """
+    removed = []
+    if not dataset_dir.is_dir():
+        return removed
+    for entry in dataset_dir.iterdir():
+        m = _STAGING.match(entry.name)
+        if m is None or not entry.is_dir():
+            continue
+        pid = int(m.group("tmp") or m.group("old"))
+        if not _pid_alive(pid):
+            shutil.rmtree(entry, ignore_errors=True)
+            removed.append(entry)
+    return removed
+
+
 @contextlib.contextmanager
 def staged_dir(final: Path) -> Iterator[Path]:
     """A temporary sibling of ``final`` to write a prepared dataset into.
 
     On a normal exit it replaces ``final`` in one rename (an existing complete copy is swapped out first); on any
     error it is deleted, with ``final``'s parent if that is left empty, so a failed prepare leaves nothing that
-    looks prepared.
+    looks prepared. Staging directories of killed prepares in the same dataset directory are swept first
+    (:func:`sweep_stale`).
     """
     final.parent.mkdir(parents=True, exist_ok=True)
+    sweep_stale(final.parent)
     tmp = final.with_name(f".{final.name}.tmp-{os.getpid()}-{time.monotonic_ns()}")
     try:
         tmp.mkdir()
@@ -187,40 +251,110 @@ class _SplitWriter:
         self.pending = SampleArrays()
 
 
+@dataclass(frozen=True)
+class _Work:
+    """What every worker needs to convert one source (inherited by forked workers, never pickled)."""
+
+    spec: DatasetSpec
+    read: Callable[..., Iterable[Recording]]
+    params: WindowParams
+    lanes: Callable[[Recording, SampleArrays, int], pa.Table] | None
+    split_aware: bool = False
+
+
+@dataclass
+class _Converted:
+    """One source, read and windowed by a worker: its samples (and lane rows) per recording, and its counts."""
+
+    skipped: str | None = None
+    parts: list[tuple[SampleArrays, pa.Table | None]] = field(default_factory=list)
+    recordings: int = 0
+    rows: int = 0
+    frames: int = 0
+    agents: int = 0
+    samples: int = 0
+
+
+def _convert(work: _Work, task: tuple[Source, str]) -> _Converted:
+    """Read one (source, split) and window its recordings (in a pool worker, or in the parent with one worker).
+    Lane rows are numbered from sample 0 here; the parent shifts them to the split's ``sample_id``
+    (:func:`_rebase`)."""
+    src, split = task
+    try:
+        recs = work.read(src, split) if work.split_aware else work.read(src)
+    except SkipRecording as skip:
+        return _Converted(skipped=skip.reason)
+    out = _Converted()
+    frames: set[int] = set()
+    agents: set[int] = set()
+    for rec in recs:
+        arrays = window_recording(rec, work.spec, work.params)
+        out.parts.append((arrays, work.lanes(rec, arrays, 0) if work.lanes is not None else None))
+        out.samples += len(arrays)
+        out.recordings += 1
+        out.rows += len(rec)
+        frames.update(np.unique(rec.step).tolist())
+        agents.update(np.unique(rec.track).tolist())
+    out.frames, out.agents = len(frames), len(agents)
+    return out
+
+
+def _rebase(lanes: pa.Table | None, first: int) -> pa.Table | None:
+    """Lane rows numbered from 0, renumbered from ``first`` (the ``sample_id`` of the recording's first sample)."""
+    if lanes is None:
+        return None
+    i = lanes.schema.get_field_index("sample_id")
+    ids = lanes.column(i).to_numpy() + np.int64(first)
+    return lanes.set_column(i, lanes.schema.field(i), pa.array(ids, type=pa.int64()))
+
+
 def prepare(
     spec: DatasetSpec,
-    read: Callable[[Path], Iterable[Recording]],
-    splits: dict[str, list[Path]],
+    read: Callable[..., Iterable[Recording]],
+    splits: dict[str, list[Source]],
     cache_root: Path,
     params: WindowParams,
     *,
-    progress: Callable[[Path], None] | None = None,
+    progress: Callable[[Source], None] | None = None,
     extra: dict[str, Any] | None = None,
     force: bool = False,
     lanes: Callable[[Recording, SampleArrays, int], pa.Table] | None = None,
+    split_aware: bool = False,
+    workers: int | None = None,
 ) -> tuple[Path, dict[str, Any], bool]:
-    """Convert raw files into shards, once.
+    """Convert raw sources into shards, once, on every core.
+
+    Sources are read in sorted order (:func:`~ust_bench.data.archives.source_key`) across all splits, each by a
+    pool worker (read + window + lane rows), and written by this process in that order, so each split's shards hold
+    its sources' samples in sorted source order whatever the number of workers. A compressed tar is streamed once
+    (:func:`~ust_bench.data.archives.prefetch`).
 
     Args:
         spec: dataset facts.
-        read: the dataset reader: one raw file -> recordings, a list or an iterator (may raise ``SkipRecording``).
-        splits: split name -> raw files, from the reader's split rule.
+        read: the dataset reader: one raw source -> recordings, a list or an iterator (may raise ``SkipRecording``).
+        splits: split name -> raw sources, from the reader's split rule.
         cache_root: where prepared datasets live.
         params: windowing parameters (part of the cache key).
-        progress: called after each file, for a progress bar.
+        progress: called in this process after each source, in order, for a progress bar.
         extra: further parameters that change the output (part of the cache key).
         force: rebuild even if a complete cache exists.
         lanes: map hook: (recording, its samples, first sample_id) -> lane table rows (``data/centerlines.py``);
-            its parameters must be in ``extra``.
+            its parameters must be in ``extra``. It runs in the workers, called with first sample_id 0.
+        split_aware: ``read`` takes ``(source, split)`` (a file that gives different recordings to each split).
+        workers: processes reading sources; None: every core (``os.cpu_count()``); 1 starts no process.
 
     Returns:
         (directory, manifest, reused): ``reused`` is True when a complete cache already existed.
     """
-    key = cache_key(spec, params, splits, extra)
+    tasks = sorted(((src, split) for split, paths in splits.items() for src in paths), key=lambda t: source_key(t[0]))
+    identities = dict(zip((src for src, _ in tasks), source_identity(src for src, _ in tasks), strict=True))
+    key = cache_key(spec, params, splits, extra, identities=identities)
     final = cache_dir(cache_root, spec, key)
     if (final / MANIFEST).is_file() and not force:
         return final, json.loads((final / MANIFEST).read_text()), True
     t_start = time.perf_counter()
+    n_workers = min(resolve_workers(workers), max(1, len(tasks)))
+    chunk = max(1, min(8, len(tasks) // (16 * n_workers)))  # amortises per-task overhead; no effect on the output
     sources: list[dict[str, Any]] = []
     skipped: dict[str, int] = {}
     split_stats: dict[str, Any] = {}
@@ -237,43 +371,35 @@ def prepare(
         for split in spec.splits:  # every split of the spec that is asked for exists, possibly empty
             if split in splits:
                 writer_for(split)
-        for split, paths in splits.items():
-            writer = writer_for(split)
-            for path in paths:
-                ident = source_identity([path])[0]
-                try:
-                    recs = read(path)
-                except SkipRecording as skip:
-                    skipped[skip.reason] = skipped.get(skip.reason, 0) + 1
-                    sources.append(ident | {"split": split, "skipped": skip.reason})
-                    if progress:
-                        progress(path)
-                    continue
-                n_samples = rows = n_recs = 0
-                frames: set[int] = set()
-                agents: set[int] = set()
-                for rec in recs:
-                    arrays = window_recording(rec, spec, params)
-                    first = writer.written + len(writer.pending)
-                    writer.add(arrays, lanes(rec, arrays, first) if lanes is not None else None)
-                    n_samples += len(arrays)
-                    n_recs += 1
-                    rows += len(rec)
-                    frames.update(np.unique(rec.step).tolist())
-                    agents.update(np.unique(rec.track).tolist())
-                sources.append(
-                    ident
-                    | {
-                        "split": split,
-                        "recordings": n_recs,
-                        "rows": rows,
-                        "frames": len(frames),
-                        "agents": len(agents),
-                        "samples": n_samples,
-                    }
-                )
+        for split in splits:
+            writer_for(split)
+        work = _Work(spec=spec, read=read, params=params, lanes=lanes, split_aware=split_aware)
+        fetched = prefetch(src for src, _ in tasks)
+        items = zip(fetched, (split for _, split in tasks), strict=True)
+        results = ordered_map(_convert, items, workers=n_workers, context=work, chunk=chunk)
+        with contextlib.closing(results), contextlib.closing(fetched):
+            for (src, split), res in zip(tasks, results, strict=True):
+                ident = identities[src]
+                if res.skipped is not None:
+                    skipped[res.skipped] = skipped.get(res.skipped, 0) + 1
+                    sources.append(ident | {"split": split, "skipped": res.skipped})
+                else:
+                    writer = writers[split]
+                    for arrays, lane_rows in res.parts:
+                        writer.add(arrays, _rebase(lane_rows, writer.written + len(writer.pending)))
+                    sources.append(
+                        ident
+                        | {
+                            "split": split,
+                            "recordings": res.recordings,
+                            "rows": res.rows,
+                            "frames": res.frames,
+                            "agents": res.agents,
+                            "samples": res.samples,
+                        }
+                    )
                 if progress:
-                    progress(path)
+                    progress(src)
         for split, writer in writers.items():
             writer.flush()
             split_stats[split] = {
@@ -323,6 +449,7 @@ class SplitArrays:
     heading: np.ndarray  # [N] float32
     meta: pa.Table | None  # sample_id, recording, track_id, frame, raw_type, t0 (None for one batch's samples)
     lanes: LaneArrays | None = None  # candidate centerlines, for datasets with maps
+    group: np.ndarray | None = None  # [N] int64 scene id: samples sharing recording and last observed frame
 
     def __len__(self) -> int:
         return len(self.agent_type)
@@ -331,6 +458,25 @@ class SplitArrays:
 def _fixed(col: pa.ChunkedArray, width: int, dtype: Any) -> np.ndarray:
     arr = col.combine_chunks() if isinstance(col, pa.ChunkedArray) else col
     return arr.flatten().to_numpy(zero_copy_only=False).astype(dtype, copy=False).reshape(len(arr), width)
+
+
+def scene_groups(recording: pa.ChunkedArray | pa.Array, frame: np.ndarray) -> np.ndarray:
+    """[N] int64 dense scene ids: samples with the same recording and last observed frame share one (a window
+    of several targets, e.g. one Social-GAN sequence of ETH/UCY).
+
+    Args:
+        recording: [N] recording names.
+        frame: [N] frame of each sample's last observed step.
+    """
+    import pyarrow.compute as pc
+
+    if len(frame) == 0:
+        return np.zeros(0, dtype=np.int64)
+    rec = recording.combine_chunks() if isinstance(recording, pa.ChunkedArray) else recording
+    code = pc.dictionary_encode(rec).indices.to_numpy().astype(np.int64)  # [N]
+    frame = np.asarray(frame, dtype=np.int64)
+    span = int(frame.max() - frame.min()) + 1
+    return np.unique(code * span + (frame - frame.min()), return_inverse=True)[1].astype(np.int64).reshape(-1)
 
 
 def read_split(directory: Path, spec: DatasetSpec | None = None) -> SplitArrays:
@@ -368,6 +514,7 @@ def read_split(directory: Path, spec: DatasetSpec | None = None) -> SplitArrays:
         heading=table.column("heading").to_numpy().astype(np.float32),
         meta=table.select(["sample_id", "recording", "track_id", "frame", "raw_type", "t0"]),
         lanes=lanes,
+        group=scene_groups(table.column("recording"), table.column("frame").to_numpy()),
     )
 
 
@@ -391,4 +538,16 @@ def concat_splits(parts: list[SplitArrays]) -> SplitArrays:
         origin=np.concatenate([p.origin for p in parts]),
         heading=np.concatenate([p.heading for p in parts]),
         meta=pa.concat_tables([p.meta for p in parts]),
+        group=_concat_groups([p.group for p in parts]),
     )
+
+
+def _concat_groups(groups: list[np.ndarray | None]) -> np.ndarray | None:
+    """Scene ids of concatenated splits, each split's shifted past the previous ones (None if any lacks them)."""
+    if any(g is None for g in groups):
+        return None
+    out, base = [], 0
+    for g in groups:
+        out.append(g + base)
+        base += int(g.max()) + 1 if len(g) else 0
+    return np.concatenate(out)

@@ -51,6 +51,12 @@ class DatasetSpec:
             ending at step ``hist_steps - 1``).
         min_future: valid future steps a training target needs.
         context_range: metres; default neighbour range around the target's last position.
+        metrics: keys of ``metrics.METRICS`` logged and reported for this dataset.
+        primary_metric: selects the best checkpoint (on the validation split).
+        folds: names of the dataset's cross-validation folds (ETH/UCY's leave-one-scene-out); a dataset with folds
+            is always prepared for one of them (the reader's ``split_files(files, fold)``). Empty: one split.
+        num_modes: K of the dataset's best-of-K protocol, the default K of a stochastic decoder (Argoverse 6,
+            ETH/UCY's Social-GAN protocol 20).
     """
 
     name: str
@@ -68,3 +74,5 @@ class DatasetSpec:
     context_range: float = 50.0
     metrics: tuple[str, ...] = ("ade", "fde")  # keys of metrics.METRICS logged and reported for this dataset
     primary_metric: str = "ade"  # selects the best checkpoint (on the validation split)
+    folds: tuple[str, ...] = ()
+    num_modes: int = 6  # argoverse-api's leaderboard K, the Forecaster's default

@@ -11,7 +11,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from ust_bench.data.entry import Prepared, PreparedStore, Progress, Reader
+from ust_bench.data.entry import Prepared, PreparedStore, Progress, Reader, WindowingParams
 from ust_bench.data.spec import DatasetSpec
 
 
@@ -20,7 +20,7 @@ class PointSetStore(PreparedStore):
 
     layout = "point-sets"
 
-    def params(self, spec: DatasetSpec, context_range: float | None, align_heading: bool) -> Any:
+    def params(self, spec: DatasetSpec, context_range: float | None, align_heading: bool) -> WindowingParams:
         from ust_bench.data.windows import WindowParams
 
         return WindowParams(
@@ -28,14 +28,19 @@ class PointSetStore(PreparedStore):
             align_heading=align_heading,
         )
 
-    def context_option(self, params: Any) -> float:
+    def context_option(self, params: WindowingParams) -> float:
         return float(params.context_range)
 
     def default_context(self, spec: DatasetSpec) -> float:
         return float(spec.context_range)
 
     def directory(
-        self, cache_root: Path, spec: DatasetSpec, params: Any, splits: dict[str, list[Path]], extra: dict[str, Any]
+        self,
+        cache_root: Path,
+        spec: DatasetSpec,
+        params: WindowingParams,
+        splits: dict[str, list[Path]],
+        extra: dict[str, Any],
     ) -> Path:
         from ust_bench.data.shards import cache_dir, cache_key
 
@@ -47,19 +52,33 @@ class PointSetStore(PreparedStore):
         reader: Reader,
         splits: dict[str, list[Path]],
         cache_root: Path,
-        params: Any,
+        params: WindowingParams,
         *,
         progress: Progress | None = None,
         extra: dict[str, Any] | None = None,
         lanes: Any = None,
+        workers: int | None = None,
     ) -> Prepared:
         from ust_bench.data.shards import prepare
 
         if reader.read is None:
             raise TypeError(f"{spec.name}: a point-set store needs a reader with a read function")
-        return prepare(spec, reader.read, splits, cache_root, params, progress=progress, extra=extra, lanes=lanes)
+        return prepare(
+            spec,
+            reader.read,
+            splits,
+            cache_root,
+            params,
+            progress=progress,
+            extra=extra,
+            lanes=lanes,
+            split_aware=reader.split_aware,
+            workers=workers,
+        )
 
-    def open(self, directory: Path, names: list[str], params: Any, spec: DatasetSpec, *, augment: bool, seed: int):
+    def open(
+        self, directory: Path, names: list[str], params: WindowingParams, spec: DatasetSpec, *, augment: bool, seed: int
+    ):
         from ust_bench.data.dataset import PointSetDataset
         from ust_bench.data.shards import concat_splits, read_split
 
@@ -67,7 +86,7 @@ class PointSetStore(PreparedStore):
             return PointSetDataset(directory / names[0], augment_rotation=augment, seed=seed)
         return PointSetDataset(concat_splits([read_split(directory / s) for s in names]))
 
-    def prediction_params(self, params: Any) -> Any:
+    def prediction_params(self, params: WindowingParams) -> WindowingParams:
         """Test input keeps targets without a future, and histories need not span the whole window."""
         return replace(params, min_future=0, full_history_span=False)
 

@@ -393,6 +393,63 @@ class _Agents:
         return i
 
 
+@dataclass
+class _Followers:
+    """The active followers of one step, sorted by (lane, u), and what each one follows.
+
+    Attributes:
+        row: [F] agent rows.
+        lane: [F] lane index.
+        u: [F] m, lane coordinate of the box centre at the start of the step.
+        v: [F] m/s, speed at the start of the step.
+        length: [F] m, box length.
+        front: [F] m, lane coordinate of the front bumper.
+        gap: [F] m to what the follower follows (leader, yielded-to crossing, event stop); inf for a free road.
+        vlead: [F] m/s, speed of what it follows.
+    """
+
+    row: np.ndarray
+    lane: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    length: np.ndarray
+    front: np.ndarray
+    gap: np.ndarray
+    vlead: np.ndarray
+
+
+@dataclass
+class _Walkers:
+    """The active walkers of one step: their state at its start and the velocities the modes decide.
+
+    The mode and velocity arrays are updated in place by the mode stages, in the order WALK, APPROACH, WAIT,
+    CROSS, STAND (a walker that switches mode is handled by the later stage in the same step).
+
+    Attributes:
+        row: [W] agent rows.
+        mode: [W] walker mode.
+        s, d: [W] m, station and lateral offset.
+        side: [W] +1 on the left sidewalk (d > 0), -1 on the right.
+        direction: [W] +1 walking with increasing station, -1 against it.
+        cw: [W] crossing the walker heads for, -1 for none.
+        cw_s: [W] m, station of that crossing, NaN for none.
+        sp: [W] m/s, walking speed this step.
+        vs, vd: [W] m/s, velocity along and across the street.
+    """
+
+    row: np.ndarray
+    mode: np.ndarray
+    s: np.ndarray
+    d: np.ndarray
+    side: np.ndarray
+    direction: np.ndarray
+    cw: np.ndarray
+    cw_s: np.ndarray
+    sp: np.ndarray
+    vs: np.ndarray
+    vd: np.ndarray
+
+
 class _Simulator:
     """One scene's simulation state; :func:`simulate` is the public entry point."""
 
@@ -508,15 +565,24 @@ class _Simulator:
     # ---------------------------------------------------------------- one step
     def step(self) -> None:
         """Advance the scene by SIM_DT."""
-        ag, rng, road, dt = self.ag, self.rng, self.road, SIM_DT
+        ag = self.ag
         n = ag.n
         active = ag.active[:n]
         kind = ag.kind[:n]
         fol = np.flatnonzero(active & (kind == KIND_FOLLOWER))  # [F]
         wal = np.flatnonzero(active & (kind == KIND_WALKER))  # [W]
-        n_cw = len(self.cw_s)
+        q = self._lane_order(fol)
+        dist, tta_cl = self._crossing_arrivals(q)
+        self._yield_to_crossers(q, wal, dist)
+        self._random_events(q)
+        self._drive(q)
+        self._spawn_followers(q)
+        self._step_walkers(wal, tta_cl)
+        self.t += SIM_DT
 
-        # ---- followers: leaders in the same lane
+    def _lane_order(self, fol: np.ndarray) -> _Followers:
+        """Sort the followers by lane and position; each one's leader is the next one in its lane."""
+        ag = self.ag
         lane = ag.lane[fol].astype(np.int64)
         u, v, length = ag.u[fol], ag.v[fol], ag.length[fol]
         order = np.lexsort((u, lane))
@@ -530,10 +596,20 @@ class _Simulator:
             gap[:-1] = np.where(same, g, np.inf)
             vlead[:-1] = np.where(same, vo[1:], 0.0)
         front = uo + Lo / 2
+        return _Followers(row=fo, lane=lo, u=uo, v=vo, length=Lo, front=front, gap=gap, vlead=vlead)
 
-        # ---- crossings: time for each follower to reach each crossing (for the pedestrians' decisions)
+    def _crossing_arrivals(self, q: _Followers) -> tuple[np.ndarray, np.ndarray]:
+        """Distance of each follower to each crossing and the soonest arrival per crossing and lane.
+
+        Returns:
+            ``dist`` [C, F] m from each front bumper to each crossing's near edge, and ``tta_cl`` [C, L] s, the
+            soonest arrival of a follower at each crossing per lane (what the pedestrians judge gaps by).
+        """
+        n_cw = len(self.cw_s)
+        lo, vo, Lo = q.lane, q.v, q.length
+        nf = len(q.row)
         if n_cw:
-            dist = self.cw_u0[:, lo] - front[None]  # [C, F] m from the front bumper to the near edge
+            dist = self.cw_u0[:, lo] - q.front[None]  # [C, F] m from the front bumper to the near edge
             inside = (dist < 0) & (dist > -(Lo[None] + 4.0))
             tta = np.where(inside, 0.0, np.where(dist >= 0, dist / np.maximum(vo[None], 0.1), np.inf))  # [C, F]
             tta_cl = np.full((n_cw, self.n_lanes), np.inf)  # [C, L] soonest arrival per crossing and lane
@@ -543,8 +619,13 @@ class _Simulator:
         else:
             dist = np.zeros((0, nf))
             tta_cl = np.zeros((0, self.n_lanes))
+        return dist, tta_cl
 
-        # ---- pedestrians on a crossing block the lanes they are in or about to enter
+    def _yield_to_crossers(self, q: _Followers, wal: np.ndarray, dist: np.ndarray) -> None:
+        """Pedestrians on a crossing block the lanes they are in or about to enter; followers stop for them."""
+        ag = self.ag
+        n_cw = len(self.cw_s)
+        lo, vo = q.lane, q.v
         mode = ag.mode[wal]
         crossing = wal[(mode == _CROSS) & (ag.cw[wal] >= 0)]
         blocked = np.zeros((n_cw, self.n_lanes), dtype=bool)  # [C, L]
@@ -564,11 +645,15 @@ class _Simulator:
             can_stop = vo[None] ** 2 / (2 * np.maximum(stop_gap, 0.1)) < 6.0
             use = b_f & (stop_gap > -1.0) & can_stop
             g_cw = np.where(use, np.maximum(stop_gap, 0.05), np.inf).min(axis=0)  # [F]
-            closer = g_cw < gap
-            gap = np.where(closer, g_cw, gap)
-            vlead = np.where(closer, 0.0, vlead)
+            closer = g_cw < q.gap
+            q.gap = np.where(closer, g_cw, q.gap)
+            q.vlead = np.where(closer, 0.0, q.vlead)
 
-        # ---- random events: slow-downs and brake-to-stop (a virtual stationary obstacle ahead)
+    def _random_events(self, q: _Followers) -> None:
+        """End and start random slow-downs and brake-to-stop events; a stop is a virtual stationary obstacle."""
+        ag, rng, road, dt = self.ag, self.rng, self.road, SIM_DT
+        fo, uo, vo, Lo = q.row, q.u, q.v, q.length
+        nf = len(fo)
         t = self.t
         ev_over = (ag.ev_until[fo] >= 0) & (ag.ev_until[fo] < t)
         if ev_over.any():
@@ -591,12 +676,18 @@ class _Simulator:
         stop_u = ag.stop_u[fo]
         has_stop = ~np.isnan(stop_u)
         if has_stop.any():
-            g_stop = np.where(has_stop, stop_u - front, np.inf)
-            closer = g_stop < gap
-            gap = np.where(closer, np.maximum(g_stop, 0.05), gap)
-            vlead = np.where(closer, 0.0, vlead)
+            g_stop = np.where(has_stop, stop_u - q.front, np.inf)
+            closer = g_stop < q.gap
+            q.gap = np.where(closer, np.maximum(g_stop, 0.05), q.gap)
+            q.vlead = np.where(closer, 0.0, q.vlead)
 
-        # ---- IDM acceleration (free-road term of the improved IDM above the desired speed)
+    def _drive(self, q: _Followers) -> None:
+        """Move the followers: IDM through the driver's reaction lag, lateral wander, exit at the road's end."""
+        ag, rng, road, dt = self.ag, self.rng, self.road, SIM_DT
+        fo, uo, vo = q.row, q.u, q.v
+        nf = len(fo)
+        gap, vlead = q.gap, q.vlead
+        # IDM acceleration (free-road term of the improved IDM above the desired speed).
         a, b, T, s0, v0 = ag.a[fo], ag.b[fo], ag.T[fo], ag.s0[fo], ag.v0[fo]
         s_star = s0 + np.maximum(0.0, vo * T + vo * (vo - vlead) / (2 * np.sqrt(a * b)))
         ratio = vo / v0
@@ -618,7 +709,11 @@ class _Simulator:
         gone = fo[ag.u[fo] > road.length]
         ag.active[gone] = False
 
-        # ---- spawning at lane entries (Poisson arrivals queued until the entry is free)
+    def _spawn_followers(self, q: _Followers) -> None:
+        """Spawn at the lane entries: Poisson arrivals, queued until the entry is free."""
+        ag, rng, dt = self.ag, self.rng, SIM_DT
+        lo, uo, vo, Lo = q.lane, q.u, q.v, q.length
+        nf = len(q.row)
         self.pending += rng.random(self.n_lanes) < self.lane_flow * dt
         waiting = np.flatnonzero(self.pending > 0).tolist()
         entry_u: dict[int, float] = {}
@@ -637,14 +732,22 @@ class _Simulator:
                 ag.u[i] = ag.length[i] / 2
                 self.pending[ln] -= 1
 
-        # ---- walkers
-        self._step_walkers(wal, tta_cl)
-        self.t += dt
-
+    # ---------------------------------------------------------------- walkers
     def _step_walkers(self, wal: np.ndarray, tta_cl: np.ndarray) -> None:
-        ag, rng, road, dt = self.ag, self.rng, self.road, SIM_DT
+        """Move the pedestrians and carts one step, mode by mode, and keep the sidewalks populated."""
         if len(wal) == 0:
             return
+        w = self._walker_state(wal)
+        self._walk(w)
+        self._approach_kerb(w)
+        self._wait_for_gap(w, tta_cl)
+        self._cross(w, tta_cl)
+        self._stand(w)
+        self._move_walkers(w)
+
+    def _walker_state(self, wal: np.ndarray) -> _Walkers:
+        """The walkers' state at the start of the step, with this step's fluctuating walking speed."""
+        ag, rng, dt = self.ag, self.rng, SIM_DT
         n_w = len(wal)
         mode = ag.mode[wal].copy()
         s, d = ag.s[wal].copy(), ag.d[wal].copy()
@@ -653,10 +756,18 @@ class _Simulator:
         # Speed fluctuation (OU, 4 s) so walkers are not perfectly constant.
         ag.fluct[wal] += -ag.fluct[wal] / 4.0 * dt + 0.12 * math.sqrt(2 * dt / 4.0) * rng.standard_normal(n_w)
         sp = speed * np.clip(1.0 + ag.fluct[wal], 0.5, 1.5)
-        vs = np.zeros(n_w)
-        vd = np.zeros(n_w)
+        cw_s = np.where(cw >= 0, self.cw_s[np.maximum(cw, 0)] if len(self.cw_s) else 0.0, np.nan)
+        return _Walkers(
+            row=wal, mode=mode, s=s, d=d, side=side, direction=direction, cw=cw, cw_s=cw_s, sp=sp,
+            vs=np.zeros(n_w), vd=np.zeros(n_w),
+        )  # fmt: skip
 
-        # WALK along the sidewalk; lateral position relaxes to a personal line with a little wander.
+    def _walk(self, w: _Walkers) -> None:
+        """WALK along the sidewalk; lateral position relaxes to a personal line with a little wander."""
+        rng, road = self.rng, self.road
+        mode, s, d, side, direction, cw = w.mode, w.s, w.d, w.side, w.direction, w.cw
+        sp, vs, vd = w.sp, w.vs, w.vd
+        n_w = len(w.row)
         walk = mode == _WALK
         vs[walk] = direction[walk] * sp[walk]
         target_d = side * road.sidewalk_offset
@@ -670,12 +781,14 @@ class _Simulator:
             oncoming &= (ahead > 0.0) & (ahead < 6.0) & (aside < 1.0)
             dodge = wi[oncoming.any(axis=1)]
             vd[dodge] -= direction[dodge] * 0.7  # d is left-positive, so "right" is -direction
-        cw_s = np.where(cw >= 0, self.cw_s[np.maximum(cw, 0)] if len(self.cw_s) else 0.0, np.nan)
         with np.errstate(invalid="ignore"):
-            arrive = walk & (cw >= 0) & (direction * (cw_s - s) < 1.0 + rng.uniform(-0.5, 0.5, n_w))
+            arrive = walk & (cw >= 0) & (direction * (w.cw_s - s) < 1.0 + rng.uniform(-0.5, 0.5, n_w))
         mode[arrive] = _APPROACH
 
-        # APPROACH the kerb at the crossing.
+    def _approach_kerb(self, w: _Walkers) -> None:
+        """APPROACH the kerb at the crossing; WAIT once there."""
+        road, dt = self.road, SIM_DT
+        mode, s, d, side, sp, vs, vd, cw_s = w.mode, w.s, w.d, w.side, w.sp, w.vs, w.vd, w.cw_s
         appr = mode == _APPROACH
         kerb = side * road.kerb_offset
         to_kerb = kerb - d
@@ -684,19 +797,26 @@ class _Simulator:
         at_kerb = appr & (np.abs(to_kerb) < 0.05)
         mode[at_kerb] = _WAIT
 
-        # WAIT for a gap: the lanes on the own side clear for the personal acceptance time, the far side 1.5 s.
+    def _wait_for_gap(self, w: _Walkers, tta_cl: np.ndarray) -> None:
+        """WAIT for a gap: the lanes on the own side clear for the personal acceptance time, the far side 1.5 s."""
+        ag = self.ag
+        mode, side, cw = w.mode, w.side, w.cw
         wait = mode == _WAIT
         if wait.any() and len(self.cw_s):
             near_side = np.sign(self.lane_off)[None] == side[:, None]  # [W, L]
-            need = np.where(near_side, ag.tacc[wal][:, None], 1.5)  # [W, L] s
+            need = np.where(near_side, ag.tacc[w.row][:, None], 1.5)  # [W, L] s
             soonest = tta_cl[np.maximum(cw, 0)]  # [W, L]
             safe = (soonest > need).all(axis=1)
             go = wait & safe
             mode[go] = _CROSS
-        vs[wait] = 0.0
-        vd[wait] = 0.0
+        w.vs[wait] = 0.0
+        w.vd[wait] = 0.0
 
-        # CROSS to the other kerb; pause at a lane edge when a vehicle in that lane arrives within 2.5 s.
+    def _cross(self, w: _Walkers, tta_cl: np.ndarray) -> None:
+        """CROSS to the other kerb; pause at a lane edge when a vehicle in that lane arrives within 2.5 s."""
+        ag, rng, road = self.ag, self.rng, self.road
+        wal, mode, s, d, side, cw, sp, vs, vd = w.row, w.mode, w.s, w.d, w.side, w.cw, w.sp, w.vs, w.vd
+        cw_s = w.cw_s
         cross = mode == _CROSS
         if cross.any():
             sigma = -side  # direction of travel in d
@@ -716,14 +836,21 @@ class _Simulator:
                 ag.cw[idx] = -1
                 mode[over] = _WALK
 
-        # STAND still for a while, then walk on.
+    def _stand(self, w: _Walkers) -> None:
+        """STAND still for a while, then walk on."""
+        ag, dt = self.ag, SIM_DT
+        mode, wal = w.mode, w.row
         stand = mode == _STAND
         timer = ag.timer[wal] - dt
         mode[stand & (timer <= 0)] = _WALK
         ag.timer[wal] = timer
-        vs[stand] = 0.0
-        vd[stand] = 0.0
+        w.vs[stand] = 0.0
+        w.vd[stand] = 0.0
 
+    def _move_walkers(self, w: _Walkers) -> None:
+        """Integrate the chosen velocities, retire walkers off the road and keep the sidewalks populated."""
+        ag, rng, road, dt = self.ag, self.rng, self.road, SIM_DT
+        wal, mode, s, d, side, vs, vd = w.row, w.mode, w.s, w.d, w.side, w.vs, w.vd
         s_new = s + vs * dt
         d_new = d + vd * dt
         on_walk = mode == _WALK  # walkers stay on their sidewalk, between the kerb and the building line

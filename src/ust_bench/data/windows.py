@@ -120,6 +120,39 @@ def _to_frame(xy: np.ndarray, origin: np.ndarray, cos: np.ndarray, sin: np.ndarr
     return _rotate(xy - origin, cos, sin)
 
 
+@dataclass
+class _Grid:
+    """Dense (track, step) arrays of one recording, and copies padded so that every window slices in range.
+
+    Attributes:
+        th: history steps of a window; the padded arrays have ``th - 1`` missing steps before the first step.
+        tf: future steps of a window; the padded arrays have ``tf`` missing steps after the last step.
+        tracks: [N] int64 track ids, ascending.
+        s0: step id of slot 0.
+        n_steps: S, slots from the first step to the last.
+        present: [N, S] bool, observed.
+        pos: [N, S, 2] float64 m, world positions (0 where not observed).
+        tim: [N, S] float64 s (0 where not observed).
+        track_type: [N] int16, a track's most recent raw type.
+        present_p: [N, Th-1+S+Tf] ``present`` padded.
+        pos_p: [N, Th-1+S+Tf, 2] ``pos`` padded.
+        tim_p: [N, Th-1+S+Tf] ``tim`` padded.
+    """
+
+    th: int
+    tf: int
+    tracks: np.ndarray
+    s0: int
+    n_steps: int
+    present: np.ndarray
+    pos: np.ndarray
+    tim: np.ndarray
+    track_type: np.ndarray
+    present_p: np.ndarray
+    pos_p: np.ndarray
+    tim_p: np.ndarray
+
+
 def window_recording(rec: Recording, spec: DatasetSpec, params: WindowParams) -> SampleArrays:
     """Cut one recording into samples.
 
@@ -134,11 +167,23 @@ def window_recording(rec: Recording, spec: DatasetSpec, params: WindowParams) ->
     out = SampleArrays()
     if len(rec) == 0:
         return out
-    th, tf = spec.hist_steps, spec.fut_steps
     min_future = spec.min_future if params.min_future is None else params.min_future
     lut = _type_code_lut(spec)
+    grid = _dense_grid(rec, spec.hist_steps, spec.fut_steps)
+    context_ok, target_ok = _eligible_tracks(rec, spec, params, grid)
+    for a in _anchor_slots(rec, spec, params, grid).tolist():
+        tgt, fut_present = _window_targets(grid, a, target_ok, min_future)
+        if len(tgt) == 0:
+            continue
+        _cut_window(out, rec.name, grid, a, tgt, fut_present, lut, context_ok, params)
+    return out
 
-    # Dense (track, step) grid of one recording; small for every windowed dataset (NGSIM is chunked upstream).
+
+def _dense_grid(rec: Recording, th: int, tf: int) -> _Grid:
+    """Scatter the observations onto a dense (track, step) grid; small for every windowed dataset.
+
+    NGSIM, the one long dataset, is chunked upstream.
+    """
     tracks, track_idx = np.unique(rec.track, return_inverse=True)
     s0 = int(rec.step.min())
     n_steps = int(rec.step.max()) - s0 + 1
@@ -153,110 +198,177 @@ def window_recording(rec: Recording, spec: DatasetSpec, params: WindowParams) ->
     tim[track_idx, slot] = rec.t
     track_type = np.zeros(n, dtype=np.int16)  # [N] a track's raw type is its most recent one
     track_type[track_idx] = rec.raw_type
-
-    if params.context_types is None:
-        context_ok = np.ones(n, dtype=bool)
-    else:
-        context_ok = np.isin(track_type, np.asarray(params.context_types))
-    if rec.targets is None:
-        target_ok = np.isin(track_type, np.asarray(sorted(spec.target_types)))
-    else:
-        target_ok = np.isin(tracks, rec.targets)
-
-    if rec.anchors is not None:
-        anchor_slots = np.asarray(rec.anchors, dtype=np.int64) - s0
-        anchor_slots = anchor_slots[(anchor_slots >= 0) & (anchor_slots < n_steps)]
-    elif spec.window == "fixed":
-        anchor_slots = np.array([th - 1], dtype=np.int64)
-    else:
-        first = th - 1 if params.full_history_span else 0
-        anchor_slots = np.arange(first, n_steps, params.stride, dtype=np.int64)
-
     # Pad the grid so every window slices in range: th-1 missing steps before, tf after.
-    present_p = np.pad(present, ((0, 0), (th - 1, tf)))
-    pos_p = np.pad(pos, ((0, 0), (th - 1, tf), (0, 0)))
-    tim_p = np.pad(tim, ((0, 0), (th - 1, tf)))
-    range2 = params.context_range**2
+    return _Grid(
+        th=th,
+        tf=tf,
+        tracks=tracks,
+        s0=s0,
+        n_steps=n_steps,
+        present=present,
+        pos=pos,
+        tim=tim,
+        track_type=track_type,
+        present_p=np.pad(present, ((0, 0), (th - 1, tf))),  # [N, Th-1+S+Tf]
+        pos_p=np.pad(pos, ((0, 0), (th - 1, tf), (0, 0))),  # [N, Th-1+S+Tf, 2]
+        tim_p=np.pad(tim, ((0, 0), (th - 1, tf))),  # [N, Th-1+S+Tf]
+    )
 
-    for a in anchor_slots.tolist():
-        tgt = np.flatnonzero(present[:, a] & target_ok)
-        if len(tgt) == 0:
-            continue
-        h = slice(a, a + th)  # history slots in padded coordinates (original a-th+1 .. a)
-        f = slice(a + th, a + th + tf)
-        fut_present = present_p[tgt, f]  # [k, Tf]
-        keep = fut_present.sum(axis=1) >= min_future
-        tgt, fut_present = tgt[keep], fut_present[keep]
-        if len(tgt) == 0:
-            continue
-        k = len(tgt)
-        hp = present_p[:, h]  # [N, Th]
-        hpos = pos_p[:, h]  # [N, Th, 2]
-        ht = tim_p[:, h]  # [N, Th]
-        origin = pos[tgt, a]  # [k, 2]
-        t_now = tim[tgt, a]  # [k]
 
-        # Velocity inside the window: backward difference, else forward (never using the future).
-        dpos = np.diff(hpos, axis=1)  # [N, Th-1, 2]
-        dtt = np.diff(ht, axis=1)  # [N, Th-1]
-        pair = hp[:, 1:] & hp[:, :-1]  # [N, Th-1]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            vel_pair = np.where(pair[..., None], dpos / np.where(pair, dtt, 1.0)[..., None], 0.0)  # [N, Th-1, 2]
-        vel = np.zeros_like(hpos)  # [N, Th, 2]
-        has_vel = np.zeros(hp.shape, dtype=bool)  # [N, Th]
-        vel[:, 1:] = vel_pair
-        has_vel[:, 1:] = pair
-        fwd = ~has_vel[:, :-1] & pair  # forward difference where no backward one exists
-        vel[:, :-1][fwd] = vel_pair[fwd]
-        has_vel[:, :-1] |= fwd
+def _eligible_tracks(
+    rec: Recording, spec: DatasetSpec, params: WindowParams, grid: _Grid
+) -> tuple[np.ndarray, np.ndarray]:
+    """[N] bool masks of the tracks that may be context and of the tracks that are prediction targets."""
+    if params.context_types is None:
+        context_ok = np.ones(len(grid.tracks), dtype=bool)
+    else:
+        context_ok = np.isin(grid.track_type, np.asarray(params.context_types))
+    if rec.targets is None:
+        target_ok = np.isin(grid.track_type, np.asarray(sorted(spec.target_types)))
+    else:
+        target_ok = np.isin(grid.tracks, rec.targets)
+    return context_ok, target_ok
 
-        # Neighbour selection: closest history point within range of the target's current position.
-        d2 = ((hpos[None, :, :, :] - origin[:, None, None, :]) ** 2).sum(-1)  # [k, N, Th]
-        d2 = np.where(hp[None], d2, np.inf)
-        near = d2.min(axis=2) <= range2  # [k, N]
-        near &= context_ok[None, :]
-        near[np.arange(k), tgt] = True  # the target is always in its own point set
-        sel = near[:, :, None] & hp[None]  # [k, N, Th]
-        si, ni, ti = np.nonzero(sel)  # points, ordered by sample, track, time
 
-        # Heading of each target frame.
-        if params.align_heading:
-            tgt_hp = hp[tgt]  # [k, Th]
-            first = np.argmax(tgt_hp, axis=1)  # earliest observed history slot
-            disp = origin - hpos[tgt, first]  # [k, 2]
-            moved = np.hypot(disp[:, 0], disp[:, 1]) >= params.min_heading_disp
-            heading = np.where(moved, np.arctan2(disp[:, 1], disp[:, 0]), 0.0)  # [k]
-        else:
-            heading = np.zeros(k)
-        cos, sin = np.cos(heading), np.sin(heading)
+def _anchor_slots(rec: Recording, spec: DatasetSpec, params: WindowParams, grid: _Grid) -> np.ndarray:
+    """[A] int64 grid slots that end a history window: the recording's anchors, the fixed window, or sliding."""
+    th, n_steps = grid.th, grid.n_steps
+    if rec.anchors is not None:
+        anchor_slots = np.asarray(rec.anchors, dtype=np.int64) - grid.s0
+        return anchor_slots[(anchor_slots >= 0) & (anchor_slots < n_steps)]
+    if spec.window == "fixed":
+        return np.array([th - 1], dtype=np.int64)
+    first = th - 1 if params.full_history_span else 0
+    return np.arange(first, n_steps, params.stride, dtype=np.int64)
 
-        pts = np.empty((len(si), NUM_POINT_FIELDS), dtype=np.float32)  # [P, F]
-        pts[:, 0:2] = _to_frame(hpos[ni, ti], origin[si], cos[si], sin[si])
-        pts[:, 2:4] = _rotate(vel[ni, ti], cos[si], sin[si])
-        pts[:, 4] = ht[ni, ti] - t_now[si]
-        pts[:, 5] = lut[np.clip(track_type[ni], 0, len(lut) - 1)]
-        pts[:, 6] = ni == tgt[si]
-        pts[:, 7] = has_vel[ni, ti]
-        counts = np.bincount(si, minlength=k)
 
-        th_xy = _to_frame(hpos[tgt], origin[:, None], cos[:, None], sin[:, None])  # [k, Th, 2]
-        hm = hp[tgt]  # [k, Th]
-        th_xy[~hm] = 0.0
-        fut_xy = _to_frame(pos_p[tgt, f], origin[:, None], cos[:, None], sin[:, None])  # [k, Tf, 2]
-        fut_xy[~fut_present] = 0.0
+def _window_targets(grid: _Grid, a: int, target_ok: np.ndarray, min_future: int) -> tuple[np.ndarray, np.ndarray]:
+    """Targets observed at anchor slot ``a`` with at least ``min_future`` observed future steps.
 
-        out.recording.extend([rec.name] * k)
-        out.track_id.append(tracks[tgt].astype(np.int64))
-        out.frame.append(np.full(k, a + s0, dtype=np.int64))
-        out.raw_type.append(track_type[tgt].astype(np.int16))
-        out.agent_type.append(lut[np.clip(track_type[tgt], 0, len(lut) - 1)].astype(np.int8))
-        out.origin.append(origin)
-        out.heading.append(heading.astype(np.float32))
-        out.t0.append(t_now)
-        out.num_points.append(counts.astype(np.int32))
-        out.points.append(pts)
-        out.hist.append(th_xy.astype(np.float32))
-        out.hist_mask.append(hm)
-        out.fut.append(fut_xy.astype(np.float32))
-        out.fut_mask.append(fut_present)
-    return out
+    Returns:
+        ([k] track rows, [k, Tf] bool future masks); k may be 0.
+    """
+    th, tf = grid.th, grid.tf
+    tgt = np.flatnonzero(grid.present[:, a] & target_ok)
+    if len(tgt) == 0:
+        return tgt, np.zeros((0, tf), dtype=bool)
+    f = slice(a + th, a + th + tf)
+    fut_present = grid.present_p[tgt, f]  # [k, Tf]
+    keep = fut_present.sum(axis=1) >= min_future
+    return tgt[keep], fut_present[keep]
+
+
+def _cut_window(
+    out: SampleArrays,
+    name: str,
+    grid: _Grid,
+    a: int,
+    tgt: np.ndarray,
+    fut_present: np.ndarray,
+    lut: np.ndarray,
+    context_ok: np.ndarray,
+    params: WindowParams,
+) -> None:
+    """Append the samples of the window ending at anchor slot ``a``, one per target in ``tgt``."""
+    th, tf = grid.th, grid.tf
+    k = len(tgt)
+    h = slice(a, a + th)  # history slots in padded coordinates (original a-th+1 .. a)
+    f = slice(a + th, a + th + tf)
+    hp = grid.present_p[:, h]  # [N, Th]
+    hpos = grid.pos_p[:, h]  # [N, Th, 2]
+    ht = grid.tim_p[:, h]  # [N, Th]
+    origin = grid.pos[tgt, a]  # [k, 2]
+    t_now = grid.tim[tgt, a]  # [k]
+    track_type = grid.track_type
+
+    vel, has_vel = _history_velocity(hpos, ht, hp)
+    si, ni, ti = _select_points(hpos, hp, origin, tgt, context_ok, params.context_range**2)
+    heading = _frame_heading(hpos, hp, origin, tgt, params)  # [k]
+    cos, sin = np.cos(heading), np.sin(heading)
+
+    pts = np.empty((len(si), NUM_POINT_FIELDS), dtype=np.float32)  # [P, F]
+    pts[:, 0:2] = _to_frame(hpos[ni, ti], origin[si], cos[si], sin[si])
+    pts[:, 2:4] = _rotate(vel[ni, ti], cos[si], sin[si])
+    pts[:, 4] = ht[ni, ti] - t_now[si]
+    pts[:, 5] = lut[np.clip(track_type[ni], 0, len(lut) - 1)]
+    pts[:, 6] = ni == tgt[si]
+    pts[:, 7] = has_vel[ni, ti]
+    counts = np.bincount(si, minlength=k)
+
+    th_xy = _to_frame(hpos[tgt], origin[:, None], cos[:, None], sin[:, None])  # [k, Th, 2]
+    hm = hp[tgt]  # [k, Th]
+    th_xy[~hm] = 0.0
+    fut_xy = _to_frame(grid.pos_p[tgt, f], origin[:, None], cos[:, None], sin[:, None])  # [k, Tf, 2]
+    fut_xy[~fut_present] = 0.0
+
+    out.recording.extend([name] * k)
+    out.track_id.append(grid.tracks[tgt].astype(np.int64))
+    out.frame.append(np.full(k, a + grid.s0, dtype=np.int64))
+    out.raw_type.append(track_type[tgt].astype(np.int16))
+    out.agent_type.append(lut[np.clip(track_type[tgt], 0, len(lut) - 1)].astype(np.int8))
+    out.origin.append(origin)
+    out.heading.append(heading.astype(np.float32))
+    out.t0.append(t_now)
+    out.num_points.append(counts.astype(np.int32))
+    out.points.append(pts)
+    out.hist.append(th_xy.astype(np.float32))
+    out.hist_mask.append(hm)
+    out.fut.append(fut_xy.astype(np.float32))
+    out.fut_mask.append(fut_present)
+
+
+def _history_velocity(hpos: np.ndarray, ht: np.ndarray, hp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Velocity inside the window: backward difference, else forward (never using the future).
+
+    Args:
+        hpos: [N, Th, 2] m, history positions.
+        ht: [N, Th] s, history times.
+        hp: [N, Th] bool, observed.
+
+    Returns:
+        (vel [N, Th, 2] m/s, has_vel [N, Th] bool).
+    """
+    dpos = np.diff(hpos, axis=1)  # [N, Th-1, 2]
+    dtt = np.diff(ht, axis=1)  # [N, Th-1]
+    pair = hp[:, 1:] & hp[:, :-1]  # [N, Th-1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        vel_pair = np.where(pair[..., None], dpos / np.where(pair, dtt, 1.0)[..., None], 0.0)  # [N, Th-1, 2]
+    vel = np.zeros_like(hpos)  # [N, Th, 2]
+    has_vel = np.zeros(hp.shape, dtype=bool)  # [N, Th]
+    vel[:, 1:] = vel_pair
+    has_vel[:, 1:] = pair
+    fwd = ~has_vel[:, :-1] & pair  # forward difference where no backward one exists
+    vel[:, :-1][fwd] = vel_pair[fwd]
+    has_vel[:, :-1] |= fwd
+    return vel, has_vel
+
+
+def _select_points(
+    hpos: np.ndarray, hp: np.ndarray, origin: np.ndarray, tgt: np.ndarray, context_ok: np.ndarray, range2: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Neighbour selection: closest history point within range of the target's current position.
+
+    Returns:
+        (sample, track, slot) indices [P] of the selected points, ordered by sample, track, time.
+    """
+    k = len(tgt)
+    d2 = ((hpos[None, :, :, :] - origin[:, None, None, :]) ** 2).sum(-1)  # [k, N, Th]
+    d2 = np.where(hp[None], d2, np.inf)
+    near = d2.min(axis=2) <= range2  # [k, N]
+    near &= context_ok[None, :]
+    near[np.arange(k), tgt] = True  # the target is always in its own point set
+    sel = near[:, :, None] & hp[None]  # [k, N, Th]
+    return np.nonzero(sel)
+
+
+def _frame_heading(
+    hpos: np.ndarray, hp: np.ndarray, origin: np.ndarray, tgt: np.ndarray, params: WindowParams
+) -> np.ndarray:
+    """[k] rad, rotation of each target frame: the direction of travel over the history, or 0."""
+    if not params.align_heading:
+        return np.zeros(len(tgt))
+    tgt_hp = hp[tgt]  # [k, Th]
+    first = np.argmax(tgt_hp, axis=1)  # earliest observed history slot
+    disp = origin - hpos[tgt, first]  # [k, 2]
+    moved = np.hypot(disp[:, 0], disp[:, 1]) >= params.min_heading_disp
+    return np.where(moved, np.arctan2(disp[:, 1], disp[:, 0]), 0.0)  # [k]

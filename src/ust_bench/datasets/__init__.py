@@ -9,12 +9,13 @@ from __future__ import annotations
 from typing import Final
 
 from ust_bench.data.entry import DatasetEntry
-from ust_bench.datasets import apolloscape, argoverse, ngsim
+from ust_bench.datasets import apolloscape, argoverse, ethucy, ngsim
 
 DATASETS: Final[dict[str, DatasetEntry]] = {
     "apolloscape": apolloscape.ENTRY,
     "argoverse": argoverse.ENTRY,
     "argoverse2": argoverse.ENTRY_AV2,
+    "ethucy": ethucy.ENTRY,
     "ngsim": ngsim.ENTRY,
 }
 

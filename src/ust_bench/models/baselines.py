@@ -6,6 +6,7 @@
   ApolloScape (it scores WSADE 1.670 on the file-level validation split, docs/results.md). Missing
   history is handled with the real step gap between the last two observations; a target observed once is
   predicted static.
+- ``linear``: Social-GAN's "Linear", the least-squares line through the observed positions (ETH/UCY's Table 1).
 - ``cv_kf``: the Kalman variant, with documented, untuned noise parameters (see :class:`KalmanCV`).
 - ``lstm``: "a simple LSTM encoder-decoder which only models each agent's temporal context independently": an
   LSTM over the target's own history (no social context) and the ``lstm`` decoder, trained like it.
@@ -67,6 +68,63 @@ class ConstantVelocity(Baseline):
         steps = self._future_offsets(last_idx).to(vel.dtype)  # [B, Tf]
         traj = last_pos.unsqueeze(1) + steps.unsqueeze(-1) * vel.unsqueeze(1)  # [B, Tf, 2]
         return Prediction(traj=traj.unsqueeze(1))  # [B, 1, Tf, 2]
+
+
+class MeanVelocity(Baseline):
+    """The Argoverse benchmark's constant velocity (argoverse-forecasting ``const_vel_train_test.py``): the last
+    observed point moved by the *mean* of the observed per-step displacements, steps taken by index (no parameters).
+
+    With every history step observed the mean of the Th - 1 displacements is ``(p[Th-1] - p[0]) / (Th - 1)``; with
+    missing steps it is ``(p[last] - p[first]) / (last - first)``, the same per-index mean over the observed span.
+    A target observed once is predicted static. Averaging over 1.9 s makes it far less sensitive to Argoverse 1's
+    timestamp jitter than the two-point ``cv``.
+
+    Args:
+        hist_steps: Th.
+        fut_steps: Tf.
+    """
+
+    def forward(self, batch: Batch) -> Prediction:
+        last_pos, _, last_idx, _ = last_observed_state(batch.hist, batch.hist_mask)  # [B, 2], _, [B]
+        steps = torch.arange(batch.hist.shape[1], device=batch.hist.device)  # [Th]
+        first_idx = torch.where(batch.hist_mask, steps, batch.hist.shape[1]).amin(dim=1)  # [B]
+        rows = torch.arange(batch.hist.shape[0], device=batch.hist.device)  # [B]
+        first_pos = batch.hist[rows, first_idx.clamp_max(batch.hist.shape[1] - 1)]  # [B, 2]
+        span = (last_idx - first_idx).clamp_min(0)  # [B] steps between the first and last observation
+        vel = torch.where(  # [B, 2] m/step
+            (span > 0).unsqueeze(-1), (last_pos - first_pos) / span.clamp_min(1).unsqueeze(-1).to(last_pos.dtype), 0.0
+        )
+        future = self._future_offsets(last_idx).to(vel.dtype)  # [B, Tf]
+        traj = last_pos.unsqueeze(1) + future.unsqueeze(-1) * vel.unsqueeze(1)  # [B, Tf, 2]
+        return Prediction(traj=traj.unsqueeze(1))  # [B, 1, Tf, 2]
+
+
+class LeastSquaresLine(Baseline):
+    """Social-GAN's "Linear" baseline (Gupta et al. 2018, Table 1): "a linear regressor that estimates linear
+    parameters by minimizing the least square error", i.e. per coordinate the least-squares line ``p(t) = a + b t``
+    through the observed history positions over the step index, extrapolated to the future steps (no parameters).
+
+    Missing history steps are left out of the fit; a target observed once is predicted static.
+
+    Args:
+        hist_steps: Th.
+        fut_steps: Tf.
+    """
+
+    def forward(self, batch: Batch) -> Prediction:
+        hist = batch.hist.double()  # [B, Th, 2]
+        w = batch.hist_mask.double()  # [B, Th]
+        t = torch.arange(self.hist_steps, dtype=torch.float64, device=hist.device)  # [Th]
+        n = w.sum(dim=1).clamp_min(1.0)  # [B]
+        t_mean = (w * t).sum(dim=1) / n  # [B]
+        p_mean = (w.unsqueeze(-1) * hist).sum(dim=1) / n.unsqueeze(-1)  # [B, 2]
+        dt = (t - t_mean.unsqueeze(1)) * w  # [B, Th], 0 at missing steps
+        var = (dt * dt).sum(dim=1)  # [B]; 0 with fewer than two observations
+        cov = (dt.unsqueeze(-1) * (hist - p_mean.unsqueeze(1))).sum(dim=1)  # [B, 2]
+        slope = torch.where((var > 0).unsqueeze(-1), cov / var.clamp_min(1e-12).unsqueeze(-1), 0.0)  # [B, 2] m/step
+        t_fut = torch.arange(self.hist_steps, self.hist_steps + self.fut_steps, dtype=torch.float64, device=hist.device)
+        traj = p_mean.unsqueeze(1) + (t_fut.view(1, -1, 1) - t_mean.view(-1, 1, 1)) * slope.unsqueeze(1)  # [B, Tf, 2]
+        return Prediction(traj=traj.to(batch.hist.dtype).unsqueeze(1))  # [B, 1, Tf, 2]
 
 
 class KalmanCV(Baseline):

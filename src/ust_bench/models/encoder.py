@@ -19,9 +19,10 @@ Two exact rewrites make it fast (both tested against the naive form, which is ke
 
 Levers against the over-fitting measured on ApolloScape, all off by default so the default is the paper's model
 (a pre-project prototype of Alg. 1, fed ~90 neighbour points, scored WSADE 1.589 on the file-level validation
-split against 1.367 for the same network fed only the target's own points; docs/results.md): ``target_branch`` (the target's own points embedded and pooled separately and
-concatenated to the context, so 90 neighbour points cannot drown its motion), ``id_weight`` (scales the
-``is_target`` feature), ``context_dropout``, ``width``, ``n_layers``, ``iterations`` and ``features``.
+split against 1.367 for the same network fed only the target's own points; docs/results.md):
+``target_branch`` (the target's own points embedded and pooled separately and concatenated to the context, so 90
+neighbour points cannot drown its motion), ``id_weight`` (scales the ``is_target`` feature), ``context_dropout``,
+``width``, ``n_layers``, ``iterations`` and ``features``.
 """
 
 from __future__ import annotations
@@ -35,13 +36,18 @@ from torch import nn
 from ust_bench.data.batch import Batch
 from ust_bench.data.schema import F_HAS_VEL, F_IS_TARGET, F_T, F_TYPE, F_VX, F_VY, F_X, F_Y, NUM_POINT_FIELDS
 from ust_bench.data.spec import NUM_AGENT_TYPES
-from ust_bench.models.layers import PointMLP, masked_max, pad_points, segment_lengths, segment_max
+from ust_bench.models.layers import PointMLP, masked_max, pad_points, scatter_max, segment_lengths, segment_max
 
 #: Feature groups of the paper's input-representation ablation, and the input columns each one adds.
 #: ``v`` carries ``has_vel`` with the velocity: a zero velocity is otherwise ambiguous (still vs. unknown).
 FEATURE_GROUPS: Final[dict[str, int]] = {"xy": 2, "t": 1, "v": 3, "type": NUM_AGENT_TYPES, "id": 1}
 DEFAULT_FEATURES: Final[str] = "xy,t,v,type,id"
 REFINE_INPUTS: Final[tuple[str, ...]] = ("points", "embedding")
+#: How packed points are max-pooled: ``segment_max`` (the model's) or the identical ``scatter_max`` (ONNX export).
+POOLS: Final[tuple[str, ...]] = ("segment", "scatter")
+#: Input columns of the groups that are copied as they are; ``type`` (one-hot) and ``id`` (scaled) follow them in
+#: the canonical order of :data:`FEATURE_GROUPS`.
+_PLAIN_COLUMNS: Final[dict[str, tuple[int, ...]]] = {"xy": (F_X, F_Y), "t": (F_T,), "v": (F_VX, F_VY, F_HAS_VEL)}
 
 
 def parse_features(features: str) -> tuple[str, ...]:
@@ -63,6 +69,14 @@ def parse_features(features: str) -> tuple[str, ...]:
     if "xy" not in groups:
         raise ValueError(f"features {features!r} must include 'xy' (valid groups: {list(FEATURE_GROUPS)})")
     return tuple(g for g in FEATURE_GROUPS if g in groups)
+
+
+def _data_checks() -> bool:
+    """Whether data-dependent checks run: in eager mode and TorchScript, not while ``torch.compile`` or
+    ``torch.export`` trace (a check that reads tensor values would break their graph)."""
+    if torch.jit.is_scripting():
+        return True
+    return not torch.compiler.is_compiling()
 
 
 class USTEncoder(nn.Module):
@@ -122,6 +136,16 @@ class USTEncoder(nn.Module):
         self.target_mlp = PointMLP(self.in_dim, t_width, n_layers) if target_branch else None
         self.dropout = nn.Dropout(context_dropout)
         self.out_dim = width + t_width
+        #: ``"segment"`` or ``"scatter"`` (:data:`POOLS`); same values, the ONNX export switches its copy to scatter.
+        self.pool = "segment"
+        # Column plan of point_features, as plain attributes (TorchScript reads no module-level constants).
+        self._num_fields = NUM_POINT_FIELDS
+        self._plain_cols = [c for g in self.features for c in _PLAIN_COLUMNS.get(g, ())]
+        self._one_hot_type = "type" in self.features
+        self._num_types = NUM_AGENT_TYPES
+        self._type_col = F_TYPE
+        self._has_id = "id" in self.features
+        self._id_col = F_IS_TARGET
 
     def point_features(self, points: torch.Tensor) -> torch.Tensor:
         """Select and encode the input columns of packed points.
@@ -132,22 +156,16 @@ class USTEncoder(nn.Module):
         Returns:
             [P, in_dim] float features.
         """
-        if points.dim() != 2 or points.shape[1] != NUM_POINT_FIELDS:
-            raise ValueError(f"points must be [P, {NUM_POINT_FIELDS}], got {list(points.shape)}")
-        cols: list[torch.Tensor] = []
-        for g in self.features:
-            if g == "xy":
-                cols.append(points[:, [F_X, F_Y]])
-            elif g == "t":
-                cols.append(points[:, [F_T]])
-            elif g == "v":
-                cols.append(points[:, [F_VX, F_VY, F_HAS_VEL]])
-            elif g == "type":
-                cols.append(F.one_hot(points[:, F_TYPE].long(), NUM_AGENT_TYPES).to(points.dtype))
-            else:  # "id"
-                cols.append(points[:, [F_IS_TARGET]] * self.id_weight)
+        if points.dim() != 2 or points.shape[1] != self._num_fields:
+            raise ValueError(f"points must be [P, {self._num_fields}], got {list(points.shape)}")
+        cols = [points[:, self._plain_cols]]  # [P, F_plain]  xy, t, v in group order, one gather
+        if self._one_hot_type:
+            cols.append(F.one_hot(points[:, self._type_col].long(), self._num_types).to(points.dtype))  # [P, types]
+        if self._has_id:
+            cols.append(points[:, self._id_col : self._id_col + 1] * self.id_weight)  # [P, 1]
         return torch.cat(cols, dim=1)  # [P, in_dim]
 
+    @torch.jit.unused  # TorchScript compiles :meth:`encode` (plain tensors), not the Batch entry point
     def forward(self, batch: Batch) -> torch.Tensor:
         """Encode a batch.
 
@@ -175,17 +193,32 @@ class USTEncoder(nn.Module):
         """
         if point_sample.shape != points.shape[:1]:
             raise ValueError(f"point_sample must be [P] = {[points.shape[0]]}, got {list(point_sample.shape)}")
-        checking = not torch.compiler.is_compiling()  # a data-dependent check would break a compiled graph
-        if checking and point_sample.numel() > 1 and bool((point_sample[1:] < point_sample[:-1]).any()):
+        if _data_checks() and point_sample.numel() > 1 and bool((point_sample[1:] < point_sample[:-1]).any()):
             raise ValueError("point_sample must be sorted ascending (points grouped by sample)")
         x = self.point_features(points)  # [P, F]
-        run = self._scene_naive if self.naive else self._scene_packed
-        ctx = run(x, point_sample, num_samples)  # [B, D]
+        # ``not is_scripting() and``: TorchScript compiles the packed model only (the export refuses a naive one).
+        if not torch.jit.is_scripting() and self.naive:
+            ctx = self._scene_naive(x, point_sample, num_samples)  # [B, D]
+        else:
+            ctx = self._scene_packed(x, point_sample, num_samples)  # [B, D]
         if self.target_mlp is not None:
-            own = points[:, F_IS_TARGET] > 0.5  # [P]
-            run_t = self._target_naive if self.naive else self._target_packed
-            ctx = torch.cat([ctx, run_t(x[own], point_sample[own], num_samples)], dim=1)  # [B, out_dim]
-        return self.dropout(ctx)
+            own = points[:, self._id_col] > 0.5  # [P]
+            if not torch.jit.is_scripting() and self.naive:
+                own_ctx = self._target_naive(x[own], point_sample[own], num_samples)  # [B, Dt]
+            elif self.pool == "scatter" and not self.training:
+                own_ctx = self._target_unselected(x, point_sample, own, num_samples)  # [B, Dt]
+            else:
+                own_ctx = self._target_packed(x[own], point_sample[own], num_samples)  # [B, Dt]
+            ctx = torch.cat([ctx, own_ctx], dim=1)  # [B, out_dim]
+        return self.dropout(ctx) if self.training else ctx  # dropout is the identity in eval: skip its call
+
+    def _pool(
+        self, h: torch.Tensor, point_sample: torch.Tensor, lengths: torch.Tensor, num_samples: int
+    ) -> torch.Tensor:
+        """Per-sample max, [D, P] -> [D, B], by :func:`segment_max` or (``pool == "scatter"``) :func:`scatter_max`."""
+        if self.pool == "scatter":
+            return scatter_max(h, point_sample, num_samples)
+        return segment_max(h, lengths)
 
     # The packed, factored model; features are held feature-major, [D, P] (see layers.py).
     def _scene_packed(self, x: torch.Tensor, point_sample: torch.Tensor, num_samples: int) -> torch.Tensor:
@@ -195,25 +228,41 @@ class USTEncoder(nn.Module):
         first = self.stem.linears[0]
         if self.refine_input == "points" and len(self.refine) > 0:
             # One matmul for every per-point product with the input features: [W0; Wp_1; ...; Wp_n].
-            w = torch.cat([first.weight] + [r.linears[0].weight[:, d:] for r in self.refine], dim=0)  # [nD, F]
-            pre = (w @ xt).split(d, dim=0)  # iterations x [D, P]
+            ws = [first.weight]
+            for r in self.refine:
+                ws.append(r.linears[0].weight[:, d:])
+            pre = (torch.cat(ws, dim=0) @ xt).split(d, dim=0)  # iterations x [D, P]
         else:
-            pre = (first.weight @ xt,)  # [D, P]
+            pre = [first.weight @ xt]  # [D, P]
         h = self.stem(pre[0], skip_first_linear=True)  # [D, P]
-        ctx = segment_max(h, lengths)  # [D, B]
+        ctx = self._pool(h, point_sample, lengths, num_samples)  # [D, B]
         for i, mlp in enumerate(self.refine):
             w = mlp.linears[0].weight  # [D, D + F_or_D], the concat layer
             from_ctx = w[:, :d] @ ctx  # [D, B]  Wc ctx, once per sample
             from_point = pre[i + 1] if self.refine_input == "points" else w[:, d:] @ h  # [D, P]  Wp x (or Wp h)
             h = mlp(from_point + from_ctx.index_select(1, point_sample), skip_first_linear=True)  # [D, P]
-            ctx = segment_max(h, lengths)  # [D, B]
+            ctx = self._pool(h, point_sample, lengths, num_samples)  # [D, B]
         return ctx.t()  # [B, D]
 
     def _target_packed(self, x: torch.Tensor, point_sample: torch.Tensor, num_samples: int) -> torch.Tensor:
         assert self.target_mlp is not None
-        return segment_max(self.target_mlp(x.t()), segment_lengths(point_sample, num_samples)).t()  # [B, Dt]
+        h = self.target_mlp(x.t())  # [Dt, P_own]
+        return self._pool(h, point_sample, segment_lengths(point_sample, num_samples), num_samples).t()  # [B, Dt]
 
-    # The naive reference: padded points, masked BatchNorm and max, the concat layer applied as written.
+    def _target_unselected(
+        self, x: torch.Tensor, point_sample: torch.Tensor, own: torch.Tensor, num_samples: int
+    ) -> torch.Tensor:
+        """The target branch in eval mode without selecting rows (``x[own]`` has a data-dependent size, which ONNX
+        export cannot trace through BatchNorm): every point goes through the MLP, which in eval mode acts on each
+        point alone, and the other points are pooled into an extra sample that is dropped. The target points get
+        the values of :meth:`_target_packed` up to matmul rounding."""
+        assert self.target_mlp is not None
+        h = self.target_mlp(x.t())  # [Dt, P]
+        seg = torch.where(own, point_sample, num_samples)  # [P] non-target points -> sample B
+        return scatter_max(h, seg, num_samples + 1)[:, :num_samples].t()  # [B, Dt]
+
+    # The naive reference: padded points, masked BatchNorm and max, the concat layer applied as written. Eager only
+    # (TorchScript skips it): the export refuses a naive encoder.
     def _scene_naive(self, x: torch.Tensor, point_sample: torch.Tensor, num_samples: int) -> torch.Tensor:
         xp, mask = pad_points(x, point_sample, num_samples)  # [B, Pmax, F], [B, Pmax]
         h = self.stem.forward_padded(xp, mask)  # [B, Pmax, D]

@@ -72,6 +72,8 @@ class Forecaster(L.LightningModule):
         metrics: comma-separated keys of ``metrics.METRICS`` logged per stage.
         primary_metric: the key whose validation value selects checkpoints.
         dataset: name of the dataset it was trained on (recorded for results).
+        fold: the cross-validation fold it was trained on (``DatasetSpec.folds``, e.g. ETH/UCY's ``"eth"``), "" for
+            none; recorded so that eval scores it only on that fold's held-out scene.
         context_range: windowing range of the training data in its CLI unit (m; ft for NGSIM), recorded so
             eval/predict window alike; None when not recorded (eval then takes the dataset's default). 0 is a
             real value: the target's own points only (the context control).
@@ -105,6 +107,7 @@ class Forecaster(L.LightningModule):
         metrics: str = "ade,fde",
         primary_metric: str = "ade",
         dataset: str = "",
+        fold: str = "",
         context_range: float | None = None,
         align_heading: bool = False,
     ) -> None:
@@ -150,7 +153,8 @@ class Forecaster(L.LightningModule):
         weight = self.type_weight[batch.agent_type]  # [B]
         loss = self.net.loss(pred, batch, weight)
         metrics = {"train": self.train_metrics, "val": self.val_metrics, "test": self.test_metrics}[stage]
-        metrics.update(pred.traj.detach(), batch.fut, batch.fut_mask, agent_type=batch.agent_type, prob=pred.prob)
+        traj = pred.traj.detach()  # [B, K, Tf, 2]
+        metrics.update(traj, batch.fut, batch.fut_mask, agent_type=batch.agent_type, prob=pred.prob, group=batch.group)
         bs = batch.batch_size
         self.log(f"{stage}/loss", loss, batch_size=bs, on_step=stage == "train", on_epoch=True, sync_dist=True)
         return loss

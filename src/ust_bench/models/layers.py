@@ -51,11 +51,17 @@ class PointMLP(nn.Module):
         Returns:
             [D, P] embeddings.
         """
-        for i, (lin, bn) in enumerate(zip(self.linears, self.norms, strict=True)):
+        # No ``strict=True``: TorchScript's zip takes none (both lists have ``n_layers`` entries by construction).
+        for i, (lin, bn) in enumerate(zip(self.linears, self.norms)):  # noqa: B905
             if not (i == 0 and skip_first_linear):
                 x = lin.weight @ x  # [D, P]
+            if bn.training or not bn.track_running_stats:
+                y = bn(x.unsqueeze(0))  # [1, D, P]  BatchNorm over the P real points
+            else:  # eval: the very call BatchNorm1d.forward ends in, without its Python (~1/10 of a batch-1 call)
+                stats = (bn.running_mean, bn.running_var)
+                y = F.batch_norm(x.unsqueeze(0), *stats, bn.weight, bn.bias, False, 0.0, bn.eps)  # [1, D, P]
             # In place on BatchNorm's own output (not on a view of it, which autograd would copy back).
-            x = F.relu(bn(x.unsqueeze(0)), inplace=True).squeeze(0)  # [D, P]  BatchNorm over the P real points
+            x = F.relu(y, inplace=True).squeeze(0)  # [D, P]
         return x
 
     def forward_padded(self, x: torch.Tensor, mask: torch.Tensor, skip_first_linear: bool = False) -> torch.Tensor:
@@ -121,7 +127,10 @@ def segment_lengths(point_sample: torch.Tensor, num_samples: int) -> torch.Tenso
     Returns:
         [B] int64 counts.
     """
-    return torch.bincount(point_sample, minlength=num_samples)
+    # A scatter-add into [B] rather than ``bincount(minlength=B)``: the same counts, but the output size is B, not
+    # a data-dependent ``max(B, max + 1)``, so torch.export (ONNX) sees a static shape; an index >= B raises.
+    counts = torch.zeros(num_samples, dtype=torch.long, device=point_sample.device)  # [B]
+    return counts.scatter_add_(0, point_sample, torch.ones_like(point_sample))
 
 
 def segment_max(x: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
@@ -134,9 +143,31 @@ def segment_max(x: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
     Returns:
         [D, B] per-sample max; zeros for a sample with no points.
     """
+    if lengths.shape[0] == 1 and x.shape[1] > 0:  # one sample (batch-1 inference): a plain max, ~6x faster here
+        return x.amax(dim=1, keepdim=True)  # [D, 1]
     d = x.shape[0]
     out = torch.segment_reduce(x, "max", lengths=lengths.expand(d, -1), axis=1, unsafe=True)  # [D, B]
     return out.masked_fill(lengths == 0, 0.0)
+
+
+def scatter_max(x: torch.Tensor, point_sample: torch.Tensor, num_samples: int) -> torch.Tensor:
+    """The same per-sample max as :func:`segment_max`, by ``scatter_reduce``: the form ONNX can express.
+
+    ``torch.segment_reduce`` has no ONNX lowering; ``scatter_reduce(..., "amax")`` becomes ``ScatterElements``
+    with ``reduction="max"``. A max is exact, so both give identical values; :func:`segment_max` stays the model's
+    pool because its backward is the faster one.
+
+    Args:
+        x: [D, P] packed features, feature-major.
+        point_sample: [P] int64 sample index (any order).
+        num_samples: B.
+
+    Returns:
+        [D, B] per-sample max; zeros for a sample with no points (``include_self=False`` keeps the zero fill
+        wherever nothing is scattered).
+    """
+    out = x.new_zeros(x.shape[0], num_samples)  # [D, B]
+    return out.scatter_reduce(1, point_sample.expand(x.shape[0], -1), x, "amax", include_self=False)
 
 
 def pad_points(x: torch.Tensor, point_sample: torch.Tensor, num_samples: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -194,7 +225,9 @@ def history_sequence(hist: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return torch.cat([pos, disp, mask.unsqueeze(-1).to(hist.dtype)], dim=2)  # [R, Th, 5]
 
 
-def last_observed_state(hist: torch.Tensor, hist_mask: torch.Tensor) -> tuple[torch.Tensor, ...]:
+def last_observed_state(
+    hist: torch.Tensor, hist_mask: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """The target's last observed position and its per-step velocity from its last two observations.
 
     Velocity is in metres per *step* (the displacement between the last two observed steps divided by their step

@@ -7,7 +7,8 @@ within continuous stretches and can jump: a jump is a run of missing frames, whi
 bridges. The test input ``prediction_test.txt`` has the same fields (its readme says 5; the file has 10, and we
 accept both), and every 6 consecutive frame ids form one independent sequence.
 
-This module only reads the raw format; windowing, splits and shards are generic.
+This module only reads the raw format; windowing, splits and shards are generic. Every function that reads takes a
+file or an archive member (:mod:`ust_bench.data.archives`).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from typing import Final
 
 import numpy as np
 
+from ust_bench.data.archives import ArchiveMember, Source, as_source, read_bytes
 from ust_bench.data.files import discover_files, file_level_split
 from ust_bench.data.windows import Recording
 from ust_bench.datasets.apolloscape.spec import APOLLOSCAPE
@@ -39,11 +41,11 @@ FIELDS: Final[tuple[str, ...]] = (
 ACCEPTED_COLUMNS: Final[tuple[int, ...]] = (10, 5)
 
 
-def parse_file(path: Path) -> np.ndarray:
+def parse_file(path: Path | ArchiveMember) -> np.ndarray:
     """Parse and validate one raw file.
 
     Args:
-        path: a 10- or 5-column ApolloScape text file.
+        path: a 10- or 5-column ApolloScape text file (or archive member).
 
     Returns:
         [R, 5] float64 array of ``frame_id, object_id, object_type, x, y``, in file order.
@@ -52,10 +54,8 @@ def parse_file(path: Path) -> np.ndarray:
         InputError: on an empty file, a wrong column count, a non-numeric/NaN/inf field, an unknown type code or a
             duplicate (frame_id, object_id) row; the message names the file, line and field.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(path, None, None, "no such file")
-    text = path.read_text(encoding="utf-8", errors="replace")
+    path = as_source(path)
+    text = read_bytes(path).decode("utf-8", errors="replace")
     lines = text.splitlines()
     # keep the original 1-based line numbers of non-blank lines
     numbered = [(i + 1, ln) for i, ln in enumerate(lines) if ln.strip()]
@@ -116,7 +116,7 @@ def parse_file(path: Path) -> np.ndarray:
     return values[:, [0, 1, 2, 3, 4]]
 
 
-def _recording(name: str, path: Path, rows: np.ndarray, anchors: np.ndarray | None = None) -> Recording:
+def _recording(name: str, path: Source, rows: np.ndarray, anchors: np.ndarray | None = None) -> Recording:
     return Recording(
         name=name,
         source=path,
@@ -130,9 +130,9 @@ def _recording(name: str, path: Path, rows: np.ndarray, anchors: np.ndarray | No
     )
 
 
-def read_train_file(path: Path) -> list[Recording]:
+def read_train_file(path: Source) -> list[Recording]:
     """Read one training file (one recording of about a minute) for sliding-window samples."""
-    path = Path(path)
+    path = as_source(path)
     return [_recording(path.stem, path, parse_file(path))]
 
 
@@ -145,7 +145,7 @@ def test_sequences(rows: np.ndarray) -> list[np.ndarray]:
     return [rows[bounds[i] : bounds[i + 1]] for i in range(len(bounds) - 1)]
 
 
-def read_test_file(path: Path) -> list[Recording]:
+def read_test_file(path: Source) -> list[Recording]:
     """Read ``prediction_test.txt``: every 6 consecutive frames are one sequence, anchored at its last frame.
 
     Every object of the last frame is a target, type 5 included: the official ``considered_objects.txt`` lists them
@@ -155,7 +155,7 @@ def read_test_file(path: Path) -> list[Recording]:
     Raises:
         InputError: when the number of frames is not a multiple of 6.
     """
-    path = Path(path)
+    path = as_source(path)
     rows = parse_file(path)
     seqs = test_sequences(rows)
     th = APOLLOSCAPE.hist_steps
@@ -171,13 +171,13 @@ def read_test_file(path: Path) -> list[Recording]:
     return recs
 
 
-def is_test_file(path: Path) -> bool:
+def is_test_file(path: Source) -> bool:
     """The official test input is recognised by name (``prediction_test*.txt``)."""
-    return Path(path).name.startswith("prediction_test")
+    return as_source(path).name.startswith("prediction_test")
 
 
-def discover(raw: Path | list[Path]) -> list[Path]:
-    """The raw files under a directory (``*.txt``, sorted) or an explicit list of files.
+def discover(raw: Path | list[Path]) -> list[Source]:
+    """The raw files under a directory or in an archive (``*.txt``, sorted), or an explicit list of files.
 
     Raises:
         InputError: for a missing directory or file, or a directory without ``.txt`` files.
@@ -185,7 +185,7 @@ def discover(raw: Path | list[Path]) -> list[Path]:
     return discover_files(raw, "*.txt", "ApolloScape")
 
 
-def split_files(files: list[Path]) -> dict[str, list[Path]]:
+def split_files(files: list[Source]) -> dict[str, list[Source]]:
     """The file-level split (:func:`~ust_bench.data.files.file_level_split`: sorted by name, i % 5 == 2 is
     validation). Test-input files (``prediction_test*``) form their own ``test`` split.
     """
@@ -196,6 +196,6 @@ def split_files(files: list[Path]) -> dict[str, list[Path]]:
     return out
 
 
-def read(path: Path) -> list[Recording]:
+def read(path: Source) -> list[Recording]:
     """Read any ApolloScape raw file: the test input as fixed sequences, anything else as one recording."""
     return read_test_file(path) if is_test_file(path) else read_train_file(path)

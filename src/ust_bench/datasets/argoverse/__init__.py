@@ -29,9 +29,10 @@ def _av1_map_path(rec: Any, map_dir: Path | None) -> Path | None:
     return path if path.is_file() else None
 
 
-def _av2_map_path(rec: Any, map_dir: Path | None) -> Path | None:
-    """AV2: the scenario's own ``log_map_archive_*.json`` (the reader records its path)."""
-    return Path(rec.map_key) if rec.map_key else None
+def _av2_map_path(rec: Any, map_dir: Path | None) -> Any:
+    """AV2: the scenario's own ``log_map_archive_*.json`` (the reader records its path, or its ``archive!member``
+    label when the scenario was read from an archive)."""
+    return Lazy("ust_bench.data.archives", "source_from_label")(rec.map_key) if rec.map_key else None
 
 
 def _score(options: dict[str, Any]) -> dict[str, Any]:

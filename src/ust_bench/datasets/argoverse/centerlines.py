@@ -10,11 +10,11 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from functools import lru_cache
-from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
 
+from ust_bench.data.archives import Source, source_from_label
 from ust_bench.data.centerlines import LaneParams, lane_schema
 from ust_bench.data.spec import DatasetSpec
 from ust_bench.data.windows import Recording, SampleArrays
@@ -23,8 +23,9 @@ from ust_bench.geometry import resample_polyline
 
 
 @lru_cache(maxsize=16)
-def _load_map(path: str) -> LaneMap:
-    return read_lane_map(Path(path))
+def _load_map(label: str) -> LaneMap:
+    """The map a file path or an ``archive!member`` label names (cached per process: AV1 maps are per city)."""
+    return read_lane_map(source_from_label(label))
 
 
 def _to_world(xy: np.ndarray, origin: np.ndarray, heading: float) -> np.ndarray:
@@ -90,7 +91,7 @@ def lane_rows(
 
 
 def lane_provider(
-    spec: DatasetSpec, params: LaneParams, map_path: Callable[[Recording], Path | None]
+    spec: DatasetSpec, params: LaneParams, map_path: Callable[[Recording], Source | None]
 ) -> Callable[[Recording, SampleArrays, int], pa.Table]:
     """A ``prepare`` hook computing the lane table of each recording's samples from its map file."""
 

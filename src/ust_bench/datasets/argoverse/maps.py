@@ -25,7 +25,7 @@ import json
 import math
 import re
 import xml.parsers.expat
-from collections.abc import Collection
+from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final
@@ -34,6 +34,7 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 
 from ust_bench.atomic import atomic_write_text
+from ust_bench.data.archives import ArchiveMember, as_source, read_bytes
 from ust_bench.errors import InputError
 from ust_bench.geometry import (
     crop_polyline,
@@ -207,11 +208,11 @@ def _lane_id(path: Path, where: str, value: Any, nullable: bool = False) -> int 
         raise InputError(path, None, where, f"expected a lane id, got {value!r}") from None
 
 
-def read_av2_map(path: str | Path) -> LaneMap:
+def read_av2_map(path: str | Path | ArchiveMember) -> LaneMap:
     """Read the lane segments of an Argoverse 2 ``log_map_archive_<id>.json``.
 
     Args:
-        path: the map JSON.
+        path: the map JSON (a file, or a member of the scenario's archive).
 
     Returns:
         The lane map (``city`` is None: AV2 names the city in the scenario, not the map).
@@ -220,11 +221,9 @@ def read_av2_map(path: str | Path) -> LaneMap:
         InputError: invalid JSON (with its line), no ``lane_segments``, or a lane with a missing/ill-typed field
             (the field is named as ``lane_segments.<id>.<field>``), or a centerline of fewer than 2 points.
     """
-    path = Path(path)
+    path = as_source(path)
     try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(path, None, None, "no such file") from None
+        doc = json.loads(read_bytes(path).decode("utf-8"))
     except json.JSONDecodeError as exc:
         raise InputError(path, exc.lineno, None, f"invalid JSON: {exc.msg}") from None
     except UnicodeDecodeError as exc:
@@ -325,124 +324,168 @@ def read_av1_vector_map(path: str | Path) -> LaneMap:
             reference to an undefined node, or a way with fewer than 2 nodes; the line of the element is named.
     """
     path = Path(path)
-    nodes: dict[int, tuple[float, float]] = {}
-    ways: list[dict[str, Any]] = []
-    stack: list[str] = []
-    parser = xml.parsers.expat.ParserCreate()
+    parsed = _Av1Parser(path)
+    parsed.parse()
+    lanes: dict[int, LaneSegment] = {}
+    for way in parsed.ways:
+        if way["id"] in lanes:
+            raise InputError(path, way["line"], "way.lane_id", f"duplicate lane id {way['id']}")
+        lanes[way["id"]] = _av1_lane(path, way, parsed.nodes)
+    m = _AV1_MAP_NAME.search(path.name)
+    return LaneMap(lanes=lanes, city=m.group(1) if m else None, source=path)
 
-    def line() -> int:
-        return parser.CurrentLineNumber
 
-    def attr(elem: str, attrs: dict[str, str], name: str) -> str:
+class _Av1Parser:
+    """Streaming (expat) reader of an Argoverse 1 vector map's nodes and ways, checking each element as it comes.
+
+    Attributes:
+        path: the file, named in errors.
+        nodes: node id -> (x, y) m.
+        ways: one dict per ``<way>`` in file order: ``id``, ``line``, ``nd`` [(ref, line)], ``tags``
+            {key: (value, line)}, ``pred`` and ``succ`` lane ids.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.nodes: dict[int, tuple[float, float]] = {}
+        self.ways: list[dict[str, Any]] = []
+        self._stack: list[str] = []
+        self._parser = xml.parsers.expat.ParserCreate()
+        self._parser.StartElementHandler = self._start
+        self._parser.EndElementHandler = self._end
+
+    def parse(self) -> None:
+        """Parse the whole file; a missing file and malformed XML become :class:`InputError`."""
+        path = self.path
+        try:
+            with path.open("rb") as fh:
+                self._parser.ParseFile(fh)
+        except FileNotFoundError:
+            raise InputError(path, None, None, "no such file") from None
+        except xml.parsers.expat.ExpatError as exc:
+            raise InputError(
+                path, exc.lineno, None, f"malformed XML: {xml.parsers.expat.ErrorString(exc.code)}"
+            ) from None
+
+    def _line(self) -> int:
+        """Line of the element being parsed."""
+        return self._parser.CurrentLineNumber
+
+    def _attr(self, elem: str, attrs: dict[str, str], name: str) -> str:
+        """A required attribute of an element."""
         if name not in attrs:
-            raise InputError(path, line(), f"{elem}.{name}", "missing attribute")
+            raise InputError(self.path, self._line(), f"{elem}.{name}", "missing attribute")
         return attrs[name]
 
-    def number(elem: str, attrs: dict[str, str], name: str, kind: type) -> Any:
-        value = attr(elem, attrs, name)
+    def _number(self, elem: str, attrs: dict[str, str], name: str, kind: type) -> Any:
+        """A required integer (``kind`` int) or finite float (``kind`` float) attribute."""
+        value = self._attr(elem, attrs, name)
         try:
             out = kind(value)
         except ValueError:
             raise InputError(
-                path, line(), f"{elem}.{name}", f"not a{'n integer' if kind is int else ' number'}: {value!r}"
+                self.path,
+                self._line(),
+                f"{elem}.{name}",
+                f"not a{'n integer' if kind is int else ' number'}: {value!r}",
             ) from None
         if kind is float and not math.isfinite(out):
-            raise InputError(path, line(), f"{elem}.{name}", f"not a finite number: {value!r}")
+            raise InputError(self.path, self._line(), f"{elem}.{name}", f"not a finite number: {value!r}")
         return out
 
-    def start(name: str, attrs: dict[str, str]) -> None:
+    def _start(self, name: str, attrs: dict[str, str]) -> None:
+        """Dispatch one opening tag by its depth and parent: root, node, way, a way's nd or tag, a node's tag."""
+        stack = self._stack
         depth = len(stack)
         stack.append(name)
         if depth == 0:
             return  # root element (``ArgoverseVectorMap``)
         if depth == 1 and name == "node":
-            node_id = number("node", attrs, "id", int)
-            if node_id in nodes:
-                raise InputError(path, line(), "node.id", f"duplicate node id {node_id}")
-            nodes[node_id] = (number("node", attrs, "x", float), number("node", attrs, "y", float))
+            self._add_node(attrs)
         elif depth == 1 and name == "way":
-            ways.append(
-                {
-                    "id": number("way", attrs, "lane_id", int),
-                    "line": line(),
-                    "nd": [],
-                    "tags": {},
-                    "pred": [],
-                    "succ": [],
-                }
-            )
+            self._add_way(attrs)
         elif depth == 2 and stack[1] == "way" and name == "nd":
-            ways[-1]["nd"].append((number("nd", attrs, "ref", int), line()))
+            self.ways[-1]["nd"].append((self._number("nd", attrs, "ref", int), self._line()))
         elif depth == 2 and stack[1] == "way" and name == "tag":
-            key, value = attr("tag", attrs, "k"), attr("tag", attrs, "v")
-            if key in ("predecessor", "successor"):
-                try:
-                    ways[-1]["pred" if key == "predecessor" else "succ"].append(int(value))
-                except ValueError:
-                    raise InputError(path, line(), f"tag {key}", f"not a lane id: {value!r}") from None
-            else:
-                ways[-1]["tags"][key] = (value, line())
+            self._add_way_tag(attrs)
         elif depth == 2 and stack[1] == "node" and name == "tag":
             pass  # OSM node tags carry nothing we use
         else:
-            raise InputError(path, line(), name, f"unknown element <{name}> inside <{stack[-2]}>")
+            raise InputError(self.path, self._line(), name, f"unknown element <{name}> inside <{stack[-2]}>")
 
-    def end(name: str) -> None:
-        stack.pop()
+    def _end(self, name: str) -> None:
+        """Close the current element."""
+        self._stack.pop()
 
-    parser.StartElementHandler = start
-    parser.EndElementHandler = end
-    try:
-        with path.open("rb") as fh:
-            parser.ParseFile(fh)
-    except FileNotFoundError:
-        raise InputError(path, None, None, "no such file") from None
-    except xml.parsers.expat.ExpatError as exc:
-        raise InputError(path, exc.lineno, None, f"malformed XML: {xml.parsers.expat.ErrorString(exc.code)}") from None
+    def _add_node(self, attrs: dict[str, str]) -> None:
+        """A ``<node id x y>``; ids are unique."""
+        node_id = self._number("node", attrs, "id", int)
+        if node_id in self.nodes:
+            raise InputError(self.path, self._line(), "node.id", f"duplicate node id {node_id}")
+        self.nodes[node_id] = (self._number("node", attrs, "x", float), self._number("node", attrs, "y", float))
 
-    lanes: dict[int, LaneSegment] = {}
-    for way in ways:
-        if way["id"] in lanes:
-            raise InputError(path, way["line"], "way.lane_id", f"duplicate lane id {way['id']}")
-        if len(way["nd"]) < 2:
-            raise InputError(path, way["line"], "way.nd", f"lane {way['id']} has {len(way['nd'])} nodes; need >= 2")
-        pts = []
-        for ref, ln in way["nd"]:
-            if ref not in nodes:
-                raise InputError(path, ln, "nd.ref", f"undefined node {ref}")
-            pts.append(nodes[ref])
-        tags = way["tags"]
-        for key in ("has_traffic_control", "turn_direction", "is_intersection", "l_neighbor_id", "r_neighbor_id"):
-            if key not in tags:
-                raise InputError(path, way["line"], f"tag {key}", f"lane {way['id']} lacks this tag")
-        turn, turn_line = tags["turn_direction"]
-        if turn not in TURN_DIRECTIONS:
-            raise InputError(path, turn_line, "tag turn_direction", f"expected one of {TURN_DIRECTIONS}, got {turn!r}")
-        neighbours = []
-        for key in ("l_neighbor_id", "r_neighbor_id"):
-            value, ln = tags[key]
-            try:
-                neighbours.append(None if value == "None" else int(value))
-            except ValueError:
-                raise InputError(path, ln, f"tag {key}", f"expected a lane id or None, got {value!r}") from None
-        lanes[way["id"]] = LaneSegment(
-            id=way["id"],
-            centerline=np.asarray(pts, dtype=np.float64),
-            predecessors=tuple(way["pred"]),
-            successors=tuple(way["succ"]),
-            left_neighbor=neighbours[0],
-            right_neighbor=neighbours[1],
-            is_intersection=_parse_bool(
-                path, tags["is_intersection"][1], "is_intersection", tags["is_intersection"][0]
-            ),
-            lane_type="VEHICLE",
-            turn_direction=turn,
-            has_traffic_control=_parse_bool(
-                path, tags["has_traffic_control"][1], "has_traffic_control", tags["has_traffic_control"][0]
-            ),
+    def _add_way(self, attrs: dict[str, str]) -> None:
+        """A ``<way lane_id>``: starts a lane whose nodes and tags follow."""
+        self.ways.append(
+            {
+                "id": self._number("way", attrs, "lane_id", int),
+                "line": self._line(),
+                "nd": [],
+                "tags": {},
+                "pred": [],
+                "succ": [],
+            }
         )
-    m = _AV1_MAP_NAME.search(path.name)
-    return LaneMap(lanes=lanes, city=m.group(1) if m else None, source=path)
+
+    def _add_way_tag(self, attrs: dict[str, str]) -> None:
+        """A way's ``<tag k v>``: a predecessor or successor id, or an attribute kept with its line."""
+        key, value = self._attr("tag", attrs, "k"), self._attr("tag", attrs, "v")
+        if key in ("predecessor", "successor"):
+            try:
+                self.ways[-1]["pred" if key == "predecessor" else "succ"].append(int(value))
+            except ValueError:
+                raise InputError(self.path, self._line(), f"tag {key}", f"not a lane id: {value!r}") from None
+        else:
+            self.ways[-1]["tags"][key] = (value, self._line())
+
+
+def _av1_lane(path: Path, way: dict[str, Any], nodes: dict[int, tuple[float, float]]) -> LaneSegment:
+    """The lane segment of one parsed ``<way>``: its nodes resolved and its tags checked."""
+    if len(way["nd"]) < 2:
+        raise InputError(path, way["line"], "way.nd", f"lane {way['id']} has {len(way['nd'])} nodes; need >= 2")
+    pts = []
+    for ref, ln in way["nd"]:
+        if ref not in nodes:
+            raise InputError(path, ln, "nd.ref", f"undefined node {ref}")
+        pts.append(nodes[ref])
+    tags = way["tags"]
+    for key in ("has_traffic_control", "turn_direction", "is_intersection", "l_neighbor_id", "r_neighbor_id"):
+        if key not in tags:
+            raise InputError(path, way["line"], f"tag {key}", f"lane {way['id']} lacks this tag")
+    turn, turn_line = tags["turn_direction"]
+    if turn not in TURN_DIRECTIONS:
+        raise InputError(path, turn_line, "tag turn_direction", f"expected one of {TURN_DIRECTIONS}, got {turn!r}")
+    neighbours = []
+    for key in ("l_neighbor_id", "r_neighbor_id"):
+        value, ln = tags[key]
+        try:
+            neighbours.append(None if value == "None" else int(value))
+        except ValueError:
+            raise InputError(path, ln, f"tag {key}", f"expected a lane id or None, got {value!r}") from None
+    return LaneSegment(
+        id=way["id"],
+        centerline=np.asarray(pts, dtype=np.float64),
+        predecessors=tuple(way["pred"]),
+        successors=tuple(way["succ"]),
+        left_neighbor=neighbours[0],
+        right_neighbor=neighbours[1],
+        is_intersection=_parse_bool(path, tags["is_intersection"][1], "is_intersection", tags["is_intersection"][0]),
+        lane_type="VEHICLE",
+        turn_direction=turn,
+        has_traffic_control=_parse_bool(
+            path, tags["has_traffic_control"][1], "has_traffic_control", tags["has_traffic_control"][0]
+        ),
+    )
 
 
 def write_av1_vector_map(path: str | Path, lane_map: LaneMap, city: str) -> Path:
@@ -491,16 +534,16 @@ def write_av1_vector_map(path: str | Path, lane_map: LaneMap, city: str) -> Path
     return path
 
 
-def read_lane_map(path: str | Path) -> LaneMap:
+def read_lane_map(path: str | Path | ArchiveMember) -> LaneMap:
     """Read a lane map in either supported format, chosen by file suffix (``.json`` AV2, ``.xml`` AV1).
 
     Args:
-        path: the map file.
+        path: the map file (an AV2 map may be a member of its scenario's archive).
 
     Returns:
         The lane map.
     """
-    path = Path(path)
+    path = as_source(path)
     if path.suffix == ".json":
         return read_av2_map(path)
     if path.suffix == ".xml":
@@ -636,6 +679,44 @@ def candidate_lanes(
         Up to ``max_candidates`` candidates, best first; empty when no lane lies within ``max_search_radius``
         (the baseline asserts instead; callers fall back to map-free prediction).
     """
+    seen = _observed_motion(history_xy, history_mask, dt)
+    front = max(min_front, horizon_scale * seen.speed * fut_steps * dt)
+    back = seen.path_len + back_margin
+
+    def allowed(lane_id: int) -> bool:
+        return lane_types is None or lane_map.lanes[lane_id].lane_type in lane_types
+
+    start_lanes = _start_lanes(lane_map, seen.last, search_radius, max_search_radius, allowed)
+    if not start_lanes:
+        return []
+    seqs = _lane_sequences(lane_map, start_lanes, seen.last, front, back, max_paths, allowed)
+    ranked = _rank_sequences(lane_map, seqs, seen, front, back_margin, lane_half_width, lookahead)
+    return _drop_duplicates(ranked, duplicate_tol, max_candidates)
+
+
+@dataclass(frozen=True)
+class _ObservedMotion:
+    """What :func:`candidate_lanes` uses of an observed history.
+
+    Attributes:
+        obs: [n, 2] m, the observed positions, oldest first.
+        last: [2] m, the last observed position.
+        disp: m, straight-line displacement from the first to the last observed position.
+        speed: m/s, that displacement over the elapsed time (0 for a single observation).
+        vel: [2] m/s, the most recent finite-difference velocity (0 for a single observation).
+        path_len: m, length of the observed path.
+    """
+
+    obs: np.ndarray
+    last: np.ndarray
+    disp: float
+    speed: float
+    vel: np.ndarray
+    path_len: float
+
+
+def _observed_motion(history_xy: np.ndarray, history_mask: np.ndarray | None, dt: float) -> _ObservedMotion:
+    """Observed positions, speed, recent velocity and path length of a history (raises if nothing is observed)."""
     hist = np.asarray(history_xy, dtype=np.float64)
     mask = np.ones(len(hist), dtype=bool) if history_mask is None else np.asarray(history_mask, dtype=bool)
     steps = np.flatnonzero(mask)
@@ -651,21 +732,32 @@ def candidate_lanes(
     else:
         vel = np.zeros(2)
     path_len = float(np.hypot(*np.diff(obs, axis=0).T).sum()) if len(obs) > 1 else 0.0
-    front = max(min_front, horizon_scale * speed * fut_steps * dt)
-    back = path_len + back_margin
+    return _ObservedMotion(obs=obs, last=last, disp=disp, speed=speed, vel=vel, path_len=path_len)
 
-    def allowed(lane_id: int) -> bool:
-        return lane_types is None or lane_map.lanes[lane_id].lane_type in lane_types
 
+def _start_lanes(
+    lane_map: LaneMap, last: np.ndarray, search_radius: float, max_search_radius: float, allowed: Callable[[int], bool]
+) -> list[int]:
+    """Allowed lanes near the last observed position, the radius doubling until some lane is found or it is maxed."""
     radius, start_lanes = search_radius, []
     while True:
         start_lanes = [i for i in lane_map.lanes_near(last, radius) if allowed(i)]
         if start_lanes or radius >= max_search_radius:
             break
         radius = min(2.0 * radius, max_search_radius)
-    if not start_lanes:
-        return []
+    return start_lanes
 
+
+def _lane_sequences(
+    lane_map: LaneMap,
+    start_lanes: list[int],
+    last: np.ndarray,
+    front: float,
+    back: float,
+    max_paths: int,
+    allowed: Callable[[int], bool],
+) -> list[tuple[int, ...]]:
+    """Past and future lane paths through each start lane, joined; contained and disallowed sequences dropped."""
     seqs: list[tuple[int, ...]] = []
     for lane_id in start_lanes:
         cl = dedupe_polyline(lane_map.lanes[lane_id].centerline)
@@ -676,10 +768,26 @@ def candidate_lanes(
         fut = _walk(lane_map, lane_id, length - s_here, front, True, max_paths)
         past = _walk(lane_map, lane_id, s_here, back, False, max_paths)
         seqs.extend(tuple(p[::-1][:-1] + f) for p in past for f in fut)
-    seqs = [s for s in _remove_overlapping(seqs) if all(allowed(i) for i in s)]
+    return [s for s in _remove_overlapping(seqs) if all(allowed(i) for i in s)]
 
+
+def _rank_sequences(
+    lane_map: LaneMap,
+    seqs: list[tuple[int, ...]],
+    seen: _ObservedMotion,
+    front: float,
+    back_margin: float,
+    lane_half_width: float,
+    lookahead: float,
+) -> list[tuple[tuple, LaneCandidate, np.ndarray]]:
+    """Score each sequence against the history and sort best first.
+
+    Returns:
+        (sort key, candidate, [16, 2] sampled future part of its centerline for the duplicate test), sorted by key.
+    """
+    obs, last = seen.obs, seen.last
     cands: list[tuple[tuple, LaneCandidate, np.ndarray]] = []
-    probe = np.concatenate([obs, (last + vel * lookahead)[None]])  # [n+1, 2]
+    probe = np.concatenate([obs, (last + seen.vel * lookahead)[None]])  # [n+1, 2]
     for seq in seqs:
         full = dedupe_polyline(np.concatenate([lane_map.lanes[i].centerline for i in seq]))
         if len(full) < 2:
@@ -693,7 +801,7 @@ def candidate_lanes(
         crop = crop_polyline(full, s_lo, s_hi)
         sd_h = sd[:-1]
         inside = (np.abs(sd_h[:, 1]) <= lane_half_width) & (sd_h[:, 0] >= 0.0) & (sd_h[:, 0] <= length)
-        aligned = bool(s_last - s_first > 0.0 or disp < 1.0)
+        aligned = bool(s_last - s_first > 0.0 or seen.disp < 1.0)
         cand = LaneCandidate(
             lane_ids=seq,
             centerline=crop,
@@ -706,10 +814,16 @@ def candidate_lanes(
         future = interpolate_polyline(full, s_last + np.linspace(0.0, front, 16))  # [16, 2] for duplicate tests
         cands.append((key, cand, future))
     cands.sort(key=lambda c: c[0])
+    return cands
 
+
+def _drop_duplicates(
+    ranked: list[tuple[tuple, LaneCandidate, np.ndarray]], duplicate_tol: float, max_candidates: int
+) -> list[LaneCandidate]:
+    """The best ``max_candidates`` candidates whose future parts differ by ``duplicate_tol`` somewhere."""
     kept: list[LaneCandidate] = []
     kept_future: list[np.ndarray] = []
-    for _, cand, future in cands:
+    for _, cand, future in ranked:
         if any(np.hypot(*(future - f).T).max() < duplicate_tol for f in kept_future):
             continue
         kept.append(cand)

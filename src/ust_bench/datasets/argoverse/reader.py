@@ -21,11 +21,15 @@ A sequence whose target cannot be predicted (no AGENT/focal track, or fewer than
 raises :class:`SkipRecording` with its reason, which the converter counts in its manifest. Malformed files raise
 :class:`~ust_bench.errors.InputError` naming the file, the 1-based line (CSV, header = line 1) or row (parquet,
 first data row = row 1) and the field.
+
+Every reader takes a file or an archive member (:mod:`ust_bench.data.archives`, named ``archive!member`` in errors);
+an AV2 scenario read from an archive finds its log map beside it in the same archive folder.
 """
 
 from __future__ import annotations
 
 import csv
+import io
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
@@ -36,6 +40,7 @@ import pyarrow.compute as pc
 import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 
+from ust_bench.data.archives import ArchiveMember, Source, as_source, read_bytes, sibling
 from ust_bench.data.files import discover_files, file_level_split
 from ust_bench.data.spec import DatasetSpec
 from ust_bench.data.windows import Recording
@@ -124,9 +129,9 @@ def _codes(col: pa.ChunkedArray) -> tuple[np.ndarray, list[str]]:
     return codes, values
 
 
-def _locate_csv_error(path: Path, message: str) -> InputError:
+def _locate_csv_error(path: Source, data: bytes, message: str) -> InputError:
     """Slow path after pyarrow rejected a file: find the first bad line/field with the csv module."""
-    with path.open(newline="", encoding="utf-8", errors="replace") as fh:
+    with io.StringIO(data.decode("utf-8", errors="replace"), newline="") as fh:
         reader = csv.reader(fh)
         header = next(reader, [])
         index = {name: j for j, name in enumerate(header)}
@@ -145,18 +150,19 @@ def _locate_csv_error(path: Path, message: str) -> InputError:
     return InputError(path, None, None, f"cannot parse CSV: {message}")
 
 
-def _check_finite(path: Path, name: str, values: np.ndarray, line0: int) -> None:
+def _check_finite(path: Source, name: str, values: np.ndarray, line0: int) -> None:
     bad = ~np.isfinite(values)
     if bad.any():
         r = int(np.argmax(bad))
         raise InputError(path, r + line0, name, f"not a finite number: {float(values[r])}")
 
 
-def read_av1_csv(path: str | Path, spec: DatasetSpec = ARGOVERSE1) -> tuple[Recording, SequenceInfo]:
+def read_av1_csv(path: str | Path | ArchiveMember, spec: DatasetSpec = ARGOVERSE1) -> tuple[Recording, SequenceInfo]:
     """Read one Argoverse 1 forecasting CSV.
 
     Args:
-        path: ``<seq_id>.csv`` with header ``TIMESTAMP,TRACK_ID,OBJECT_TYPE,X,Y,CITY_NAME``.
+        path: ``<seq_id>.csv`` with header ``TIMESTAMP,TRACK_ID,OBJECT_TYPE,X,Y,CITY_NAME`` (a file or an archive
+            member).
         spec: the dataset facts (``hist_steps`` is the number of observed steps the AGENT needs).
 
     Returns:
@@ -170,20 +176,18 @@ def read_av1_csv(path: str | Path, spec: DatasetSpec = ARGOVERSE1) -> tuple[Reco
         SkipRecording: no AGENT track, or an AGENT observed at fewer than ``hist_steps`` of the first
             ``hist_steps`` timestamps.
     """
-    path = Path(path)
+    path = as_source(path)
+    data = read_bytes(path)  # the whole file (~100 KiB): arrow parses it from memory, errors are located in it
+    if not data:
+        raise InputError(path, None, None, "empty file")
     try:
-        if path.stat().st_size == 0:
-            raise InputError(path, None, None, "empty file")
-        table = pacsv.read_csv(path, read_options=_AV1_READ, convert_options=_AV1_CONVERT)
-    except FileNotFoundError:
-        raise InputError(path, None, None, "no such file") from None
+        table = pacsv.read_csv(pa.py_buffer(data), read_options=_AV1_READ, convert_options=_AV1_CONVERT)
     except pa.ArrowInvalid as exc:
-        with path.open(encoding="utf-8", errors="replace") as fh:
-            header = fh.readline().strip().split(",")
+        header = data.split(b"\n", 1)[0].decode("utf-8", errors="replace").strip().split(",")
         missing = [c for c in AV1_COLUMNS if c not in header]
         if missing:
             raise InputError(path, 1, missing[0], f"missing column; header is {','.join(header)}") from None
-        raise _locate_csv_error(path, str(exc)) from None
+        raise _locate_csv_error(path, data, str(exc)) from None
     missing = [c for c in AV1_COLUMNS if c not in table.column_names]
     if missing:
         raise InputError(path, 1, missing[0], f"missing column; header is {','.join(table.column_names)}")
@@ -292,11 +296,13 @@ def _first_row(mask: np.ndarray) -> int:
     return int(np.argmax(mask)) + 1  # 1-based data row
 
 
-def read_av2_scenario(path: str | Path, spec: DatasetSpec = ARGOVERSE2) -> tuple[Recording, SequenceInfo]:
+def read_av2_scenario(
+    path: str | Path | ArchiveMember, spec: DatasetSpec = ARGOVERSE2
+) -> tuple[Recording, SequenceInfo]:
     """Read one Argoverse 2 ``scenario_<id>.parquet``.
 
     Args:
-        path: the scenario parquet (columns as in av2-api ``data_schema.py``).
+        path: the scenario parquet (columns as in av2-api ``data_schema.py``; a file or an archive member).
         spec: the dataset facts (``dt`` and ``hist_steps``).
 
     Returns:
@@ -309,9 +315,10 @@ def read_av2_scenario(path: str | Path, spec: DatasetSpec = ARGOVERSE2) -> tuple
             object_type, several scenarios in one file, or a duplicate (timestep, track_id) row.
         SkipRecording: the focal track has no rows, or fewer than ``hist_steps`` observed steps.
     """
-    path = Path(path)
+    path = as_source(path)
     try:
-        schema = pq.read_schema(path)
+        parquet = pq.ParquetFile(pa.BufferReader(read_bytes(path)) if isinstance(path, ArchiveMember) else path)
+        schema = parquet.schema_arrow
         names = schema.names
         missing = [c for c in AV2_COLUMNS if c not in names]
         if missing:
@@ -320,7 +327,7 @@ def read_av2_scenario(path: str | Path, spec: DatasetSpec = ARGOVERSE2) -> tuple
             if not _KIND[kind](schema.field(name).type):
                 raise InputError(path, None, name, f"expected a {kind} column, got {schema.field(name).type}")
         extra = ["map_id"] if "map_id" in names else []
-        table = pq.read_table(path, columns=list(AV2_COLUMNS) + extra)
+        table = parquet.read(columns=list(AV2_COLUMNS) + extra)
     except FileNotFoundError:
         raise InputError(path, None, None, "no such file") from None
     except (pa.ArrowInvalid, OSError) as exc:
@@ -396,39 +403,40 @@ def read_av2_scenario(path: str | Path, spec: DatasetSpec = ARGOVERSE2) -> tuple
     return rec, info
 
 
-def av2_map_path(scenario_path: str | Path) -> Path:
+def av2_map_path(scenario_path: str | Path | ArchiveMember) -> Source | None:
     """The ``log_map_archive_<id>.json`` beside a ``scenario_<id>.parquet`` (av2 directory layout).
 
     Args:
-        scenario_path: path of the scenario parquet.
+        scenario_path: the scenario parquet, a file or an archive member.
 
     Returns:
-        The map path (it may not exist).
+        The map path (it may not exist), or for a member the map member of the same archive folder (None when the
+        archive has none).
     """
-    p = Path(scenario_path)
-    sid = p.stem.removeprefix("scenario_")
-    return p.with_name(f"log_map_archive_{sid}.json")
+    p = as_source(scenario_path)
+    name = f"log_map_archive_{p.stem.removeprefix('scenario_')}.json"
+    return sibling(p, name) if isinstance(p, ArchiveMember) else p.with_name(name)
 
 
 # ----------------------------------------------------------------------------------------------------------------
 # The registry entry's reader functions
 
 
-def discover_av1(raw: Any) -> list[Path]:
+def discover_av1(raw: Any) -> list[Source]:
     """Argoverse 1 sequence CSVs under ``--raw``."""
     return discover_files(raw, "*.csv", "Argoverse 1 CSV")
 
 
-def discover_av2(raw: Any) -> list[Path]:
+def discover_av2(raw: Any) -> list[Source]:
     """Argoverse 2 ``scenario_*.parquet`` files under ``--raw``."""
     return discover_files(raw, "scenario_*.parquet", "Argoverse 2 scenario")
 
 
-def _sequence_key(p: Path) -> tuple[int, str]:
+def _sequence_key(p: Source) -> tuple[int, str]:
     return (int(p.stem), p.name) if p.stem.isdigit() else (1 << 62, p.name)
 
 
-def split_files(files: list[Path]) -> dict[str, list[Path]]:
+def split_files(files: list[Source]) -> dict[str, list[Source]]:
     """The file-level split (:func:`~ust_bench.data.files.file_level_split`), sequences sorted by numeric id.
 
     The official train/val/test archives are already separate; this split is for a directory of one archive (such
@@ -437,16 +445,17 @@ def split_files(files: list[Path]) -> dict[str, list[Path]]:
     return file_level_split(files, key=_sequence_key)
 
 
-def read_av1(path: Path) -> list[Recording]:
+def read_av1(path: Source) -> list[Recording]:
     """One AV1 sequence as a recording whose ``map_key`` is its city (may raise ``SkipRecording``)."""
     rec, info = read_av1_csv(path)
     rec.map_key = info.city
     return [rec]
 
 
-def read_av2(path: Path) -> list[Recording]:
-    """One AV2 scenario as a recording whose ``map_key`` is its log map's path, if present."""
+def read_av2(path: Source) -> list[Recording]:
+    """One AV2 scenario as a recording whose ``map_key`` is its log map's path (or ``archive!member``), if present."""
     rec, _ = read_av2_scenario(path)
     map_file = av2_map_path(path)
-    rec.map_key = str(map_file) if map_file.is_file() else None
+    present = map_file is not None and (isinstance(map_file, ArchiveMember) or map_file.is_file())
+    rec.map_key = str(map_file) if present else None
     return [rec]

@@ -245,10 +245,20 @@ def _breaks(lo: float, hi: float) -> list[float]:
 def _scene_lanes(road: RoadNetwork, junction: Junction, turns: list[_Turn], base: int) -> dict[int, LaneSegment]:
     """The lane segments of one scene: main lanes split around the junction, the turns and the side streets."""
     stations = _breaks(0.0, junction.entry) + _breaks(junction.exit, road.length)  # the box is one segment
-    box = (junction.entry, junction.exit)
-    turn_of = {t.lane: t for t in turns}
     lanes: dict[int, LaneSegment] = {}
-    main: dict[int, list[int]] = {}  # simulator lane -> its segment ids in driving order
+    main = _main_lanes(road, junction, stations, base, lanes)
+    _link_neighbours(road, junction, main, lanes)
+    side_ids = _side_streets(road, turns, base, lanes)
+    _turn_lanes(road, turns, stations, base, main, side_ids, lanes)
+    return lanes
+
+
+def _main_lanes(
+    road: RoadNetwork, junction: Junction, stations: list[float], base: int, lanes: dict[int, LaneSegment]
+) -> dict[int, list[int]]:
+    """Add the main vehicle lanes, split at ``stations``; returns simulator lane -> segment ids in driving order."""
+    box = (junction.entry, junction.exit)
+    main: dict[int, list[int]] = {}
     for lane in road.lanes:
         if lane.kind != "vehicle":
             continue
@@ -268,7 +278,13 @@ def _scene_lanes(road: RoadNetwork, junction: Junction, turns: list[_Turn], base
                 is_intersection=inside,
                 has_traffic_control=inside,
             )
-    # Same-direction neighbours: in right-hand traffic the inner lane is left of the outer one in both directions.
+    return main
+
+
+def _link_neighbours(
+    road: RoadNetwork, junction: Junction, main: dict[int, list[int]], lanes: dict[int, LaneSegment]
+) -> None:
+    """Same-direction neighbours: in right-hand traffic the inner lane is left of the outer one in both directions."""
     w = junction.lane_width
     for inner in road.lanes:
         for outer in road.lanes:
@@ -280,7 +296,12 @@ def _scene_lanes(road: RoadNetwork, junction: Junction, turns: list[_Turn], base
                 for a, b in zip(main[inner.lane_id], main[outer.lane_id], strict=True):
                     lanes[a].right_neighbor = b
                     lanes[b].left_neighbor = a
-    # Side streets: one outbound lane each, two segments.
+
+
+def _side_streets(
+    road: RoadNetwork, turns: list[_Turn], base: int, lanes: dict[int, LaneSegment]
+) -> dict[int, list[int]]:
+    """Add the side streets, one outbound lane each in two segments; returns side -> its segment ids."""
     side_ids: dict[int, list[int]] = {}
     for side in (1, -1):
         t = next(t for t in turns if t.side == side)
@@ -296,7 +317,20 @@ def _scene_lanes(road: RoadNetwork, junction: Junction, turns: list[_Turn], base
                 predecessors=(ids[0],) if k == 1 else (),
                 successors=(ids[1],) if k == 0 else (),
             )
-    # Turns: the fork's approach segment gains a second successor.
+    return side_ids
+
+
+def _turn_lanes(
+    road: RoadNetwork,
+    turns: list[_Turn],
+    stations: list[float],
+    base: int,
+    main: dict[int, list[int]],
+    side_ids: dict[int, list[int]],
+    lanes: dict[int, LaneSegment],
+) -> None:
+    """Add the turns: the fork's approach segment gains a second successor, the side street a predecessor."""
+    turn_of = {t.lane: t for t in turns}
     for lane_id, t in sorted(turn_of.items()):
         tid = base + 500 + lane_id
         seq = main[lane_id]
@@ -315,7 +349,6 @@ def _scene_lanes(road: RoadNetwork, junction: Junction, turns: list[_Turn], base
             turn_direction=t.kind,
             has_traffic_control=True,
         )
-    return lanes
 
 
 # --------------------------------------------------------------------------------------------------- turning

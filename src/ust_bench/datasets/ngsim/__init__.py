@@ -13,7 +13,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from ust_bench.data.entry import DatasetEntry, Lazy, Leaderboard, PreparedStore, Reader
+from ust_bench.data.entry import DatasetEntry, Lazy, Leaderboard, PreparedStore, Reader, WindowingParams
 from ust_bench.data.spec import DatasetSpec
 from ust_bench.datasets.ngsim.spec import CONTEXT_FT, NGSIM
 
@@ -27,32 +27,37 @@ class HighwayStore(PreparedStore):
 
     ``--context-range`` is in feet, the protocol's unit. The split is by vehicle id within each file, so the reader's
     split rule puts every file under one key, and this store parses the files itself (with each file's protocol
-    dataset id); the reader's ``read`` is None.
+    dataset id), with Arrow's threads, or its text blocks on ``workers`` processes; the reader's ``read`` is None.
     """
 
     layout = "highway-recordings"
     stores_points = False
     context_unit = "ft"
 
-    def params(self, spec: DatasetSpec, context_range: float | None, align_heading: bool) -> Any:
+    def params(self, spec: DatasetSpec, context_range: float | None, align_heading: bool) -> WindowingParams:
         from ust_bench.datasets.ngsim.highway import HighwayWindowParams
 
         if align_heading:
             raise ValueError("ngsim: --align-heading is not part of the protocol (x is lateral, y longitudinal)")
         return HighwayWindowParams(context_range_ft=CONTEXT_FT if context_range is None else context_range)
 
-    def context_option(self, params: Any) -> float:
+    def context_option(self, params: WindowingParams) -> float:
         return float(params.context_range_ft)
 
     def default_context(self, spec: DatasetSpec) -> float:
         return CONTEXT_FT
 
     @staticmethod
-    def _files(splits: dict[str, list[Path]]) -> list[Path]:
-        return sorted({p for paths in splits.values() for p in paths})
+    def _files(splits: dict[str, list[Any]]) -> list[Any]:
+        return Lazy("ust_bench.data.archives", "sort_sources")({p for paths in splits.values() for p in paths})
 
     def directory(
-        self, cache_root: Path, spec: DatasetSpec, params: Any, splits: dict[str, list[Path]], extra: dict[str, Any]
+        self,
+        cache_root: Path,
+        spec: DatasetSpec,
+        params: WindowingParams,
+        splits: dict[str, list[Path]],
+        extra: dict[str, Any],
     ) -> Path:
         return Lazy(_STORE, "highway_cache_dir")(cache_root, self._files(splits), params, spec)
 
@@ -62,22 +67,20 @@ class HighwayStore(PreparedStore):
         reader: Reader,
         splits: dict[str, list[Path]],
         cache_root: Path,
-        params: Any,
+        params: WindowingParams,
         *,
         progress: Any = None,
         extra: dict[str, Any] | None = None,
         lanes: Any = None,
+        workers: int | None = None,
     ) -> tuple[Path, dict[str, Any], bool]:
-        from ust_bench.datasets.ngsim.reader import dataset_ids, read_table
         from ust_bench.datasets.ngsim.store import prepare_highway
 
-        files = self._files(splits)
-        ids = dataset_ids(files)
-        return prepare_highway(
-            files, lambda path: read_table(path, dataset_id=ids[path]), cache_root, params, spec=spec, progress=progress
-        )
+        return prepare_highway(self._files(splits), cache_root, params, spec=spec, progress=progress, workers=workers)
 
-    def open(self, directory: Path, names: list[str], params: Any, spec: DatasetSpec, *, augment: bool, seed: int):
+    def open(
+        self, directory: Path, names: list[str], params: WindowingParams, spec: DatasetSpec, *, augment: bool, seed: int
+    ):
         from ust_bench.datasets.ngsim.store import HighwaySampleDataset, read_highway_split
 
         splits = [read_highway_split(directory, s) for s in names]

@@ -228,56 +228,13 @@ def _window_batch(
     params: HighwayWindowParams,
     out: SampleArrays,
 ) -> None:
+    """Window one batch of target rows and append its samples to ``out``."""
     th, tf = spec.hist_steps, spec.fut_steps
-    n, k = len(rec), len(tgt)
-    seg, step = rec.segment, rec.step
+    k = len(tgt)
     x0, y0, t0 = rec.x[tgt], rec.y[tgt], rec.t[tgt]  # [k]
-    s0 = step[tgt]
-
-    # Own history and future: rows are sorted by (segment, step), so step s-j of the segment is row r-j if present.
-    back = np.arange(th - 1, -1, -1)  # [Th] steps before t, oldest first
-    hr = np.clip(tgt[:, None] - back[None, :], 0, n - 1)  # [k, Th]
-    hm = (tgt[:, None] >= back[None, :]) & (seg[hr] == seg[tgt][:, None]) & (step[hr] == s0[:, None] - back)  # [k, Th]
-    ahead = np.arange(1, tf + 1)  # [Tf]
-    fr = np.clip(tgt[:, None] + ahead[None, :], 0, n - 1)  # [k, Tf]
-    fm = (tgt[:, None] + ahead < n) & (seg[fr] == seg[tgt][:, None]) & (step[fr] == s0[:, None] + ahead)  # [k, Tf]
-    hist = np.stack([rec.x[hr] - x0[:, None], rec.y[hr] - y0[:, None]], axis=-1)  # [k, Th, 2]
-    hist[~hm] = 0.0
-    fut = np.stack([rec.x[fr] - x0[:, None], rec.y[fr] - y0[:, None]], axis=-1)  # [k, Tf, 2]
-    fut[~fm] = 0.0
-
-    # Context boxes: for history slot j (step s-Th+1+j) and lane L+dl, the sorted positions whose Local_Y is in
-    # range. Queries are laid out [Th, D, k] with targets in key order, so each run of k is sorted (faster search).
-    rng = params.context_range
-    dl = np.arange(-params.lane_offset, params.lane_offset + 1)  # [D]
-    n_dl = len(dl)
-    by_key = np.argsort(index.inverse[tgt], kind="stable")  # targets in (step, lane, y) order
-    q_step = (s0[by_key] - back[:, None])[:, None, :]  # [Th, 1, k]
-    q_lane = (rec.lane[tgt[by_key]].astype(np.int64)[None, :] + dl[:, None])[None, :, :]  # [1, D, k]
-    base = index.block_key(q_step, q_lane) + (y0[by_key] - index.y_min + _KEY_PAD)[None, None, :]  # [Th, D, k]
-    lo = np.searchsorted(index.key, (base - rng - _SEARCH_EPS).ravel(), side="left").reshape(th, n_dl, k)
-    hi = np.searchsorted(index.key, (base + rng + _SEARCH_EPS).ravel(), side="right").reshape(th, n_dl, k)
-    unsort = np.empty(k, dtype=np.int64)
-    unsort[by_key] = np.arange(k)
-    lo = np.ascontiguousarray(lo[:, :, unsort].transpose(2, 0, 1)).reshape(k, th * n_dl)  # [k, Th*D]
-    hi = np.ascontiguousarray(hi[:, :, unsort].transpose(2, 0, 1)).reshape(k, th * n_dl)
-    _trim_exact(index, lo, hi, np.repeat(y0, th * n_dl).reshape(k, th * n_dl), rng)
-
-    # The target's own row at a step, if inside a box, is cut out of it: each box becomes two ranges.
-    own = np.where(hm, index.inverse[hr], -1)  # [k, Th] sorted position of the target's row per slot
-    own = np.repeat(own, n_dl, axis=1)  # [k, Th*D]
-    cut_lo, cut_hi = np.clip(own, lo, hi), np.clip(own + 1, lo, hi)
-    # Velocity variant per slot: first slot forward only, current slot backward only.
-    variant = np.full(th, _V_INNER)
-    variant[0], variant[-1] = _V_FIRST, _V_LAST
-    shift = variant * n  # [Th] offset of each slot's feature block
-    c_shift = np.repeat(shift, n_dl)[None, :]  # [1, Th*D]
-
-    # Every sample's points as consecutive ranges of feature rows: its history (Th ranges of length 0 or 1), then
-    # the context boxes (2 ranges each). Concatenated, they are already in output order.
-    h_lo = shift[None, :] + index.inverse[hr]  # [k, Th]
-    r_lo = np.concatenate([h_lo, lo + c_shift, cut_hi + c_shift], axis=1)  # [k, Th + 2*Th*D]
-    r_hi = np.concatenate([h_lo + hm, cut_lo + c_shift, hi + c_shift], axis=1)
+    hr, hm, hist, fm, fut = _own_track(rec, tgt, th, tf)
+    lo, hi = _context_boxes(rec, index, tgt, params, th)
+    r_lo, r_hi = _point_ranges(index, hr, hm, lo, hi, len(rec))
     num = (r_hi - r_lo).sum(axis=1)  # [k]
     src = _concat_ranges(r_lo.ravel(), r_hi.ravel())  # [P]
 
@@ -304,6 +261,92 @@ def _window_batch(
     out.hist_mask.append(hm)
     out.fut.append(fut.astype(np.float32))
     out.fut_mask.append(fm)
+
+
+def _own_track(
+    rec: HighwayRecording, tgt: np.ndarray, th: int, tf: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Each target's own history and future in its segment, relative to its position at t.
+
+    Rows are sorted by (segment, step), so step s-j of the segment is row r-j if present.
+
+    Returns:
+        (hr [k, Th] rows of the history slots, hm [k, Th] bool observed, hist [k, Th, 2] m,
+        fm [k, Tf] bool observed, fut [k, Tf, 2] m); unobserved positions are 0.
+    """
+    n = len(rec)
+    seg, step = rec.segment, rec.step
+    x0, y0 = rec.x[tgt], rec.y[tgt]  # [k]
+    s0 = step[tgt]
+    back = np.arange(th - 1, -1, -1)  # [Th] steps before t, oldest first
+    hr = np.clip(tgt[:, None] - back[None, :], 0, n - 1)  # [k, Th]
+    hm = (tgt[:, None] >= back[None, :]) & (seg[hr] == seg[tgt][:, None]) & (step[hr] == s0[:, None] - back)  # [k, Th]
+    ahead = np.arange(1, tf + 1)  # [Tf]
+    fr = np.clip(tgt[:, None] + ahead[None, :], 0, n - 1)  # [k, Tf]
+    fm = (tgt[:, None] + ahead < n) & (seg[fr] == seg[tgt][:, None]) & (step[fr] == s0[:, None] + ahead)  # [k, Tf]
+    hist = np.stack([rec.x[hr] - x0[:, None], rec.y[hr] - y0[:, None]], axis=-1)  # [k, Th, 2]
+    hist[~hm] = 0.0
+    fut = np.stack([rec.x[fr] - x0[:, None], rec.y[fr] - y0[:, None]], axis=-1)  # [k, Tf, 2]
+    fut[~fm] = 0.0
+    return hr, hm, hist, fm, fut
+
+
+def _context_boxes(
+    rec: HighwayRecording, index: HighwayIndex, tgt: np.ndarray, params: HighwayWindowParams, th: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Sorted-position ranges of every target's context boxes, exact to ``|dy| < range``.
+
+    For history slot j (step s-Th+1+j) and lane L+dl, the sorted positions whose Local_Y is in range. Queries are
+    laid out [Th, D, k] with targets in key order, so each run of k is sorted (faster search).
+
+    Returns:
+        (lo, hi): [k, Th*D] int64 half-open ranges, slot-major then lane.
+    """
+    k = len(tgt)
+    y0, s0 = rec.y[tgt], rec.step[tgt]  # [k]
+    back = np.arange(th - 1, -1, -1)  # [Th] steps before t, oldest first
+    rng = params.context_range
+    dl = np.arange(-params.lane_offset, params.lane_offset + 1)  # [D]
+    n_dl = len(dl)
+    by_key = np.argsort(index.inverse[tgt], kind="stable")  # targets in (step, lane, y) order
+    q_step = (s0[by_key] - back[:, None])[:, None, :]  # [Th, 1, k]
+    q_lane = (rec.lane[tgt[by_key]].astype(np.int64)[None, :] + dl[:, None])[None, :, :]  # [1, D, k]
+    base = index.block_key(q_step, q_lane) + (y0[by_key] - index.y_min + _KEY_PAD)[None, None, :]  # [Th, D, k]
+    lo = np.searchsorted(index.key, (base - rng - _SEARCH_EPS).ravel(), side="left").reshape(th, n_dl, k)
+    hi = np.searchsorted(index.key, (base + rng + _SEARCH_EPS).ravel(), side="right").reshape(th, n_dl, k)
+    unsort = np.empty(k, dtype=np.int64)
+    unsort[by_key] = np.arange(k)
+    lo = np.ascontiguousarray(lo[:, :, unsort].transpose(2, 0, 1)).reshape(k, th * n_dl)  # [k, Th*D]
+    hi = np.ascontiguousarray(hi[:, :, unsort].transpose(2, 0, 1)).reshape(k, th * n_dl)
+    _trim_exact(index, lo, hi, np.repeat(y0, th * n_dl).reshape(k, th * n_dl), rng)
+    return lo, hi
+
+
+def _point_ranges(
+    index: HighwayIndex, hr: np.ndarray, hm: np.ndarray, lo: np.ndarray, hi: np.ndarray, n: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Every sample's points as consecutive ranges of feature rows, already in output order when concatenated.
+
+    First its history (Th ranges of length 0 or 1), then the context boxes, two ranges each: the target's own row
+    at a step, if inside a box, is cut out of it.
+
+    Returns:
+        (r_lo, r_hi): [k, Th + 2*Th*D] int64 half-open ranges of rows of ``index.features``.
+    """
+    th = hr.shape[1]
+    n_dl = lo.shape[1] // th
+    own = np.where(hm, index.inverse[hr], -1)  # [k, Th] sorted position of the target's row per slot
+    own = np.repeat(own, n_dl, axis=1)  # [k, Th*D]
+    cut_lo, cut_hi = np.clip(own, lo, hi), np.clip(own + 1, lo, hi)
+    # Velocity variant per slot: first slot forward only, current slot backward only.
+    variant = np.full(th, _V_INNER)
+    variant[0], variant[-1] = _V_FIRST, _V_LAST
+    shift = variant * n  # [Th] offset of each slot's feature block
+    c_shift = np.repeat(shift, n_dl)[None, :]  # [1, Th*D]
+    h_lo = shift[None, :] + index.inverse[hr]  # [k, Th]
+    r_lo = np.concatenate([h_lo, lo + c_shift, cut_hi + c_shift], axis=1)  # [k, Th + 2*Th*D]
+    r_hi = np.concatenate([h_lo + hm, cut_lo + c_shift, hi + c_shift], axis=1)
+    return r_lo, r_hi
 
 
 def highway_targets(

@@ -28,9 +28,10 @@ data rules; :mod:`ust_bench.datasets.ngsim.highway` cuts the samples. Every choi
 - **5 Hz streams.** History t-30..t and future t+2..t+50 use every 2nd frame, so all frames of one window share
   t's parity. Each file/split is emitted as two parity streams (even and odd frames) whose integer ``step`` is
   ``frame // 2``: the window of raw frame t is the window of step ``t // 2`` in the parity ``t % 2`` stream.
-- **Streaming.** A file is parsed in byte blocks (``block_bytes``; Arrow's CSV reader after whitespace
-  normalisation, ``np.loadtxt`` as the fallback that finds bad lines) into compact columns (about 50 bytes per
-  row), one file at a time. It is emitted as one recording per split and parity (``chunk_frames=None``, what the
+- **Streaming.** A file (or archive member) is parsed in byte blocks (``block_bytes``; Arrow's CSV reader after
+  whitespace normalisation, ``np.loadtxt`` as the fallback that finds bad lines) into compact columns (about 50
+  bytes per row), one file at a time; :func:`iter_tables` can parse the blocks in a process pool, with the same
+  result. It is emitted as one recording per split and parity (``chunk_frames=None``, what the
   prepared form :mod:`ust_bench.datasets.ngsim.store` stores), or in time chunks of ``chunk_frames`` anchor frames
   (plus the 30 frames before and 50 after that their windows need) when samples are materialised.
 - **Bad input** raises :class:`~ust_bench.errors.InputError` naming the file, the 1-based line and the column:
@@ -40,6 +41,7 @@ data rules; :mod:`ust_bench.datasets.ngsim.highway` cuts the samples. Every choi
 
 from __future__ import annotations
 
+import contextlib
 import io
 import os
 import warnings
@@ -53,7 +55,9 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.csv as pa_csv
 
+from ust_bench.data.archives import ArchiveMember, Source, as_source, open_source, sort_sources
 from ust_bench.data.files import discover_files
+from ust_bench.data.pool import ordered_map
 from ust_bench.data.windows import Recording
 from ust_bench.datasets.ngsim.spec import FEET_TO_M
 from ust_bench.errors import InputError
@@ -115,9 +119,9 @@ OFFICIAL_NAMES: Final[dict[str, str]] = {
 }
 
 
-def protocol_stem(path: Path) -> str:
+def protocol_stem(path: Path | ArchiveMember) -> str:
     """The file's protocol stem (:data:`PROTOCOL_FILES`) if it is one of the six under either name, else its stem."""
-    stem = Path(path).stem
+    stem = as_source(path).stem
     return OFFICIAL_NAMES.get(stem.lower(), stem)
 
 
@@ -143,7 +147,7 @@ class NgsimTable:
     Rows are sorted by (vehicle, frame); all arrays are [R].
 
     Attributes:
-        path: the raw file.
+        path: the raw file (or archive member).
         name: its stem.
         dataset_id: 1-6 for the protocol files, 7+ otherwise.
         vehicle: int64 Vehicle_ID.
@@ -158,7 +162,7 @@ class NgsimTable:
         sample: bool, the row passes the sample rule.
     """
 
-    path: Path
+    path: Source
     name: str
     dataset_id: int
     vehicle: np.ndarray
@@ -229,7 +233,7 @@ def split_bounds(max_id: int) -> tuple[int, int]:
     return out[0], out[1]
 
 
-def dataset_ids(paths: Sequence[Path]) -> dict[Path, int]:
+def dataset_ids(paths: Sequence[Source]) -> dict[Source, int]:
     """Dataset id of each file: the six protocol files 1-6 (by protocol or official name), other stems 7, 8, ...
     in sorted order of stem.
 
@@ -242,10 +246,10 @@ def dataset_ids(paths: Sequence[Path]) -> dict[Path, int]:
     Raises:
         InputError: two files are the same protocol file (e.g. under both names).
     """
-    ids: dict[Path, int] = {}
-    stems = {Path(p): protocol_stem(p) for p in paths}
+    ids: dict[Source, int] = {}
+    stems = {as_source(p): protocol_stem(p) for p in paths}
     others = sorted({s for s in stems.values() if s not in PROTOCOL_FILES})
-    seen: dict[str, Path] = {}
+    seen: dict[str, Source] = {}
     for p, stem in stems.items():
         if stem in PROTOCOL_FILES:
             if stem in seen and seen[stem] != p:
@@ -257,9 +261,10 @@ def dataset_ids(paths: Sequence[Path]) -> dict[Path, int]:
     return ids
 
 
-def list_files(raw: Path) -> list[Path]:
-    """The raw files of ``raw``: the file itself, or the ``*.txt`` files of a directory, sorted. Subdirectories are
-    not searched: conv-social-pooling's ``raw/`` folder is flat, and other folders may hold unrelated text files.
+def list_files(raw: Path) -> list[Source]:
+    """The raw files of ``raw``: the file itself, or the ``*.txt`` files of a directory or archive, sorted.
+    Subdirectories are not searched (in an archive: below one top folder): conv-social-pooling's ``raw/`` folder is
+    flat, and other folders may hold unrelated text files.
 
     Raises:
         InputError: ``raw`` does not exist, or the directory holds no ``*.txt`` file.
@@ -304,9 +309,12 @@ def _collapse_piece(block: bytes | memoryview) -> bytes:
 #: Bytes of text one thread normalises at a time.
 _COLLAPSE_PIECE: Final[int] = 1 << 22
 _POOL: list[ThreadPoolExecutor] = []
+# A forked child has none of its parent's threads: it must not submit to the parent's executor (it would wait
+# forever), so a fork forgets it.
+os.register_at_fork(after_in_child=_POOL.clear)
 
 
-def _collapse_blanks(block: bytes) -> bytes:
+def _collapse_blanks(block: bytes, threads: bool = True) -> bytes:
     """Normalise whitespace so that columns are separated by exactly one space: tabs and carriage returns become
     spaces, every run of spaces becomes one, and leading and trailing ones go. Newlines (blank lines too) are kept,
     so line numbers are unchanged. Vectorised over the bytes, in pieces of whole lines on all cores (numpy releases
@@ -319,7 +327,7 @@ def _collapse_blanks(block: bytes) -> bytes:
         if nl < 0:
             break
         cuts.append(nl + 1)
-    if len(cuts) == 1:
+    if len(cuts) == 1 or not threads:
         return _collapse_piece(block)
     if not _POOL:
         _POOL.append(ThreadPoolExecutor(max_workers=min(4, os.cpu_count() or 1), thread_name_prefix="ngsim-ws"))
@@ -329,6 +337,8 @@ def _collapse_blanks(block: bytes) -> bytes:
 
 
 _CSV_READ = pa_csv.ReadOptions(column_names=list(COLUMNS), block_size=1 << 22, use_threads=True)
+#: A pool worker's: one block per worker is the parallelism, and Arrow's threads would only contend with it.
+_CSV_READ_1 = pa_csv.ReadOptions(column_names=list(COLUMNS), block_size=1 << 22, use_threads=False)
 _CSV_PARSE = pa_csv.ParseOptions(delimiter=" ", quote_char=False, ignore_empty_lines=True)
 #: No null markers: an empty field (a doubled separator) is an error, not a NaN; "nan"/"inf" parse as floats and are
 #: then rejected as non-finite by name.
@@ -346,24 +356,27 @@ def _single_spaced(block: bytes) -> bool:
     return bool(line) and line[:1] != b" " and line[-1:] != b" " and not any(c in line for c in (b"  ", b"\t", b"\r"))
 
 
-def _parse_block(block: bytes, n_newlines: int, path: Path, first_line: int) -> tuple[np.ndarray, np.ndarray]:
+def _parse_block(
+    block: bytes, n_newlines: int, path: Path, first_line: int, *, threads: bool = True
+) -> tuple[np.ndarray, np.ndarray]:
     """Parse whole lines of text into a [n, 18] float64 array and the 1-based line number of each row.
 
     The fast path is Arrow's multi-threaded CSV parser on the block, whitespace-normalised unless it is single-spaced
     already (about 1.5M rows/s on 2 cores, 1M with normalising); anything it rejects is re-parsed by ``np.loadtxt``
     and, if that fails too, the bad line is located.
     """
-    norm = block if _single_spaced(block) else _collapse_blanks(block)
+    read_options = _CSV_READ if threads else _CSV_READ_1
+    norm = block if _single_spaced(block) else _collapse_blanks(block, threads)
     if len(norm) <= 4 * n_newlines + 64 and not norm.strip():  # only a short or sparse block can be all blank
         return np.zeros((0, NUM_COLUMNS)), np.zeros(0, dtype=np.int64)
     try:
         try:
-            table = pa_csv.read_csv(pa.py_buffer(norm), _CSV_READ, _CSV_PARSE, _CSV_CONVERT)
+            table = pa_csv.read_csv(pa.py_buffer(norm), read_options, _CSV_PARSE, _CSV_CONVERT)
         except pa.ArrowInvalid:
             if norm is not block:
                 raise
-            norm = _collapse_blanks(block)  # a padded or tabbed line further down
-            table = pa_csv.read_csv(pa.py_buffer(norm), _CSV_READ, _CSV_PARSE, _CSV_CONVERT)
+            norm = _collapse_blanks(block, threads)  # a padded or tabbed line further down
+            table = pa_csv.read_csv(pa.py_buffer(norm), read_options, _CSV_PARSE, _CSV_CONVERT)
         cols = np.empty((NUM_COLUMNS, table.num_rows))  # column-major: each column is one contiguous copy
         for j, col in enumerate(table.columns):
             cols[j] = col.to_numpy()
@@ -378,7 +391,7 @@ def _parse_block(block: bytes, n_newlines: int, path: Path, first_line: int) -> 
             raise _block_error(text, path, first_line, exc) from None
         if arr.shape[1] != NUM_COLUMNS:
             raise _block_error(text, path, first_line, ValueError(f"{arr.shape[1]} columns")) from None
-        norm = _collapse_blanks(block)  # for the line numbering below
+        norm = _collapse_blanks(block, threads)  # for the line numbering below
     n_lines = n_newlines + (0 if block.endswith(b"\n") else 1)
     if n_lines == len(arr):
         lines = first_line + np.arange(len(arr), dtype=np.int64)
@@ -411,13 +424,140 @@ def _check_values(arr: np.ndarray, lines: np.ndarray, path: Path) -> None:
             raise InputError(path, int(lines[r]), COLUMNS[c], f"expected {what}, found {v[r]!r}")
 
 
-def read_table(path: Path, *, dataset_id: int | None = None, block_bytes: int = DEFAULT_BLOCK_BYTES) -> NgsimTable:
+#: A parsed block: (is the file's end, newlines, the rows' kept columns with their 1-based line within the block,
+#: or the block's error as (line within the block, column, message)).
+_Parsed = tuple[bool, int, tuple[np.ndarray, ...] | None, tuple[int, str | None, str] | None]
+
+
+#: A block to parse: its bytes (an archive member's, read by the parent), or the byte range [start, end) of a file
+#: on disk that the parser reads itself, or None at the end of a file.
+_Block = bytes | tuple[int, int] | None
+
+
+def _parse_task(threads: bool, task: tuple[str, _Block]) -> _Parsed:
+    """Parse one block of whole lines (in a pool worker, or here with one worker) into the kept columns, in metres.
+
+    Args:
+        threads: let Arrow and the whitespace normaliser use threads (not in a pool worker: the pool is the
+            parallelism there, and a forked worker must not use its parent's thread pool).
+        task: (the file's label, for errors and to read a byte range; the block).
+    """
+    label, block = task
+    if block is None:
+        return True, 0, None, None
+    if isinstance(block, tuple):
+        start, end = block
+        with open(label, "rb") as fh:
+            fh.seek(start)
+            block = fh.read(end - start)
+    n_newlines = block.count(b"\n")
+    try:
+        arr, lines = _parse_block(block, n_newlines, Path(label), 1, threads=threads)
+        if len(arr) == 0:
+            return False, n_newlines, None, None
+        _check_values(arr, lines, Path(label))
+    except InputError as err:
+        return False, n_newlines, None, (err.line or 1, err.field, err.message)
+    cols = (
+        arr[:, C_VEHICLE].astype(np.int64),
+        arr[:, C_FRAME].astype(np.int64),
+        arr[:, C_X] * FEET_TO_M,  # the one feet -> metres conversion
+        arr[:, C_Y] * FEET_TO_M,
+        arr[:, C_LANE].astype(np.int16),
+        arr[:, C_CLASS].astype(np.int16),
+        lines,
+    )
+    return False, n_newlines, cols, None
+
+
+def _blocks(files: Sequence[Source], block_bytes: int) -> Iterator[tuple[str, _Block]]:
+    """Every file's blocks of whole lines (``block_bytes``, the last line completed), each file closed by a None
+    block (so an empty file is reported too). A file on disk is cut into byte ranges that the parser reads itself,
+    so its text never passes through this process; an archive member's bytes are read here."""
+    for src in files:
+        if isinstance(src, Path) and src.exists() and not src.is_file():
+            raise InputError(src, None, None, "not a file (expected an NGSIM trajectory text file)")
+        with open_source(src) as fh:
+            if isinstance(src, Path):
+                size, start = os.fstat(fh.fileno()).st_size, 0
+                while start < size:
+                    end = min(start + block_bytes, size)
+                    fh.seek(end - 1)
+                    if fh.read(1) != b"\n":
+                        end += len(fh.readline())
+                    yield str(src), (start, end)
+                    start = end
+            else:
+                while block := fh.read(block_bytes):
+                    if not block.endswith(b"\n"):
+                        block += fh.readline()
+                    yield str(src), block
+        yield str(src), None
+
+
+def iter_tables(
+    files: Sequence[Source],
+    *,
+    ids: dict[Source, int] | None = None,
+    block_bytes: int = DEFAULT_BLOCK_BYTES,
+    workers: int = 1,
+) -> Iterator[NgsimTable]:
+    """Parse raw NGSIM files one after another, their text blocks on ``workers`` processes, into tables.
+
+    This process reads each file's byte blocks (a file or an archive member, streamed) and a pool parses them
+    (:func:`~ust_bench.data.pool.ordered_map`: results in order, a bounded number of blocks in flight), so the next
+    file's blocks are parsed while this process finishes a table (sort, protocol rules) and its caller writes it.
+    The tables are the same for any number of workers.
+
+    Args:
+        files: raw trajectory files (or archive members).
+        ids: each file's dataset id (default: :func:`dataset_ids` of ``files``).
+        block_bytes: bytes of text parsed at once (the last line of a block is completed).
+        workers: parsing processes; 1 parses here (with Arrow's threads), starting no process.
+
+    Yields:
+        One :class:`NgsimTable` per file, in order.
+
+    Raises:
+        InputError: missing or empty file, malformed line, duplicate (vehicle, frame).
+    """
+    files = [as_source(p) for p in files]
+    ids = ids if ids is not None else dataset_ids(files)
+    parsed = ordered_map(_parse_task, _blocks(files, block_bytes), workers=workers, context=workers <= 1)
+    index, first_line = 0, 1
+    parts: list[tuple[np.ndarray, ...]] = []
+    with contextlib.closing(parsed):
+        for is_end, n_newlines, cols, err in parsed:
+            path = files[index]
+            if is_end:
+                index, first_line = index + 1, 1
+                yield _finish_table(path, _drain(parts), ids[path])  # held nowhere here while the caller writes it
+                continue
+            if err is not None:
+                line, field, message = err
+                raise InputError(path, first_line + line - 1, field, message)
+            if cols is not None:
+                parts.append((*cols[:-1], cols[-1] + (first_line - 1)))
+            first_line += n_newlines
+
+
+def _drain(items: list[Any]) -> list[Any]:
+    """The items of a list, which is left empty."""
+    out = items[:]
+    items.clear()
+    return out
+
+
+def read_table(
+    path: Source, *, dataset_id: int | None = None, block_bytes: int = DEFAULT_BLOCK_BYTES, workers: int = 1
+) -> NgsimTable:
     """Parse one raw NGSIM trajectory file, streaming it in byte blocks, and apply the protocol's data rules.
 
     Args:
-        path: raw text file (18 columns, feet).
+        path: raw text file (18 columns, feet), or an archive member.
         dataset_id: overrides the id taken from the stem (see :func:`dataset_ids`).
         block_bytes: bytes of text parsed at once (the last line of a block is completed).
+        workers: processes parsing blocks (:func:`iter_tables`); the table does not depend on it.
 
     Returns:
         The file's rows in metres, sorted by (vehicle, frame), with split, segment and sample annotations.
@@ -425,36 +565,14 @@ def read_table(path: Path, *, dataset_id: int | None = None, block_bytes: int = 
     Raises:
         InputError: missing or empty file, malformed line, duplicate (vehicle, frame).
     """
-    path = Path(path)
-    if not path.exists():
-        raise InputError(path, None, None, "no such file")
-    if not path.is_file():
-        raise InputError(path, None, None, "not a file (expected an NGSIM trajectory text file)")
-    parts: list[tuple[np.ndarray, ...]] = []
-    first_line = 1
-    with path.open("rb") as fh:
-        while True:
-            block = fh.read(block_bytes)
-            if not block:
-                break
-            if not block.endswith(b"\n"):
-                block += fh.readline()
-            n_newlines = block.count(b"\n")
-            arr, lines = _parse_block(block, n_newlines, path, first_line)
-            first_line += n_newlines
-            if len(arr) == 0:
-                continue
-            _check_values(arr, lines, path)
-            parts.append((
-                arr[:, C_VEHICLE].astype(np.int64),
-                arr[:, C_FRAME].astype(np.int64),
-                arr[:, C_X] * FEET_TO_M,  # the one feet -> metres conversion
-                arr[:, C_Y] * FEET_TO_M,
-                arr[:, C_LANE].astype(np.int16),
-                arr[:, C_CLASS].astype(np.int16),
-                lines,
-            ))  # fmt: skip
-            del arr
+    src = as_source(path)
+    ids = {src: dataset_ids([src])[src] if dataset_id is None else dataset_id}
+    return next(iter_tables([src], ids=ids, block_bytes=block_bytes, workers=workers))
+
+
+def _finish_table(path: Source, parts: list[tuple[np.ndarray, ...]], ds_id: int) -> NgsimTable:
+    """One file's parsed blocks -> its table: sorted by (vehicle, frame), duplicates rejected, lanes clamped, and
+    the protocol's split, segments and sample rule applied."""
     if not parts:
         raise InputError(path, None, None, "empty file: no trajectory rows")
     vehicle, frame, x, y, lane, v_class, line = (np.concatenate(c) for c in zip(*parts, strict=True))
@@ -476,7 +594,6 @@ def read_table(path: Path, *, dataset_id: int | None = None, block_bytes: int = 
     stem = path.stem
     if protocol_stem(path).lower().startswith("us101"):
         np.minimum(lane, US101_MAX_LANE, out=lane)
-    ds_id = dataset_ids([path])[path] if dataset_id is None else dataset_id
 
     ul1, ul2 = split_bounds(int(vehicle.max()))
     split = np.where(vehicle <= ul1, 0, np.where(vehicle <= ul2, 1, 2)).astype(np.int8)
@@ -596,10 +713,10 @@ def read_ngsim(
         del table
 
 
-def discover(raw: Any) -> list[Path]:
-    """``--raw``: a directory or file (:func:`list_files`), or a list of them."""
+def discover(raw: Any) -> list[Source]:
+    """``--raw``: a directory, archive or file (:func:`list_files`), or a list of them."""
     if isinstance(raw, (list, tuple)):
-        return sorted(p for r in raw for p in list_files(Path(r)))
+        return sort_sources(p for r in raw for p in list_files(Path(r)))
     return list_files(Path(raw))
 
 
@@ -608,6 +725,6 @@ def discover(raw: Any) -> list[Path]:
 READER_SPLITS: Final[str] = "(by reader)"
 
 
-def split_files(files: list[Path]) -> dict[str, list[Path]]:
+def split_files(files: list[Source]) -> dict[str, list[Source]]:
     """Every file under :data:`READER_SPLITS` (the store splits by vehicle id while parsing)."""
-    return {READER_SPLITS: sorted(files)}
+    return {READER_SPLITS: sort_sources(files)}

@@ -17,15 +17,21 @@ Layout (``<cache_root>/ngsim/v<SCHEMA_VERSION>-<hash>/``)::
     <split>/samples.parquet  one row per sample: sample_id, recording, row (within the recording), ids, agent_type
 
 Row groups are one recording each, written as each file is read, so ``prepare`` holds one raw file's columns at a
-time. The directory is staged and renamed into place like the point-set shards (:func:`~ust_bench.data.shards.
-staged_dir`), and keyed by the schema version, the spec, ``min_future`` and the sources' identity.
+time. Both cores work: Arrow's CSV parser is multi-threaded and each split's parquet is written on its own thread;
+``workers > 1`` also parses the text blocks in a process pool (:func:`~ust_bench.datasets.ngsim.reader.iter_tables`)
+while this process applies the protocol and writes. The output is the same, byte for byte, for any number of
+workers. The directory is staged and renamed into place like the
+point-set shards (:func:`~ust_bench.data.shards.staged_dir`), and keyed by the schema version, the spec,
+``min_future`` and the sources' identity.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Final
@@ -35,8 +41,10 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from torch.utils.data import Dataset
 
+from ust_bench.data.archives import Source
 from ust_bench.data.batch import Batch
 from ust_bench.data.dataset import Augmented, gather_batch
+from ust_bench.data.pool import resolve_workers
 from ust_bench.data.schema import NUM_POINT_FIELDS, SCHEMA_VERSION
 from ust_bench.data.shards import (
     MANIFEST,
@@ -55,7 +63,15 @@ from ust_bench.datasets.ngsim.highway import (
     highway_targets,
     window_highway_recording,
 )
-from ust_bench.datasets.ngsim.reader import READER_SPLITS, HighwayRecording, NgsimTable, iter_recordings
+from ust_bench.datasets.ngsim.reader import (
+    DEFAULT_BLOCK_BYTES,
+    READER_SPLITS,
+    HighwayRecording,
+    NgsimTable,
+    dataset_ids,
+    iter_recordings,
+    iter_tables,
+)
 from ust_bench.datasets.ngsim.spec import NGSIM
 
 #: ``manifest["layout"]`` of this form (point-set shards have none).
@@ -102,12 +118,12 @@ def _key_params(params: HighwayWindowParams) -> HighwayCacheParams:
     return HighwayCacheParams(min_future=params.min_future)
 
 
-def _cache_key(files: Sequence[Path], params: HighwayWindowParams, spec: DatasetSpec) -> str:
+def _cache_key(files: Sequence[Source], params: HighwayWindowParams, spec: DatasetSpec) -> str:
     return cache_key(spec, _key_params(params), {READER_SPLITS: list(files)}, {"layout": LAYOUT})
 
 
 def highway_cache_dir(
-    cache_root: Path, files: Sequence[Path], params: HighwayWindowParams, spec: DatasetSpec = NGSIM
+    cache_root: Path, files: Sequence[Source], params: HighwayWindowParams, spec: DatasetSpec = NGSIM
 ) -> Path:
     """The deterministic prepared directory of ``files`` (independent of the context range)."""
     return cache_dir(cache_root, spec, _cache_key(files, params, spec))
@@ -119,26 +135,50 @@ def _split_stats() -> dict[str, Any]:
     return {"files": 0, "samples": 0, "rows": 0, "points": None, "per_type": per_type, "recordings": []}
 
 
+#: Parsing processes when ``workers`` is None. One: Arrow's multi-threaded parser already spreads a block over the
+#: cores, and the writes run on threads. On this 2-core machine one process measured as fast as a pool of two, which
+#: also costs ~25 % more CPU (forked workers fault their memory in afresh and ship the columns back), so a pool is
+#: opt-in (``--workers N``) for machines with cores to spare (docs/performance.md).
+DEFAULT_WORKERS: Final[int] = 1
+
+
+def _distinct(values: np.ndarray) -> int:
+    """How many distinct integers ``values`` holds (a bincount when their range is small, as frame ids' is)."""
+    if len(values) == 0:
+        return 0
+    lo, hi = int(values.min()), int(values.max())
+    if hi - lo < 1 << 26:
+        return int(np.count_nonzero(np.bincount(values - lo)))
+    return len(np.unique(values))
+
+
 def prepare_highway(
-    files: Sequence[Path],
-    read_table: Callable[[Path], NgsimTable],
+    files: Sequence[Source],
     cache_root: Path,
     params: HighwayWindowParams,
     *,
     spec: DatasetSpec = NGSIM,
-    progress: Callable[[Path], None] | None = None,
+    ids: dict[Source, int] | None = None,
+    progress: Callable[[Source], None] | None = None,
     force: bool = False,
+    workers: int | None = None,
+    block_bytes: int = DEFAULT_BLOCK_BYTES,
+    tables: Callable[[Sequence[Source]], Iterable[NgsimTable]] | None = None,
 ) -> tuple[Path, dict[str, Any], bool]:
     """Parse raw NGSIM files once into recordings and a sample index.
 
     Args:
-        files: raw trajectory files (ids by :func:`~.reader.dataset_ids`, applied by ``read_table``).
-        read_table: one file -> its parsed table (the reader).
+        files: raw trajectory files or archive members.
         cache_root: where prepared datasets live.
         params: only ``min_future`` matters here; the rest is used per batch.
         spec: dataset facts (every split of ``spec.splits`` is written, possibly empty).
-        progress: called after each file.
+        ids: each file's dataset id (default :func:`~.reader.dataset_ids` of ``files``).
+        progress: called after each file, in this process.
         force: rebuild even if a complete directory exists.
+        workers: processes parsing text blocks (None: :data:`DEFAULT_WORKERS`; 1: this process only, with Arrow's
+            threads); the output does not depend on it.
+        block_bytes: bytes of text per parsed block.
+        tables: files -> their parsed tables, in order (default :func:`~.reader.iter_tables` with the above).
 
     Returns:
         (directory, manifest, reused).
@@ -154,23 +194,45 @@ def prepare_highway(
     with staged_dir(final) as tmp:
         writers: dict[str, tuple[pq.ParquetWriter, pq.ParquetWriter]] = {}
         stats = {s: _split_stats() for s in splits}
-        try:
+        with contextlib.ExitStack() as stack:
             for s in splits:
                 (tmp / s).mkdir()
                 writers[s] = (
                     pq.ParquetWriter(tmp / s / ROWS_FILE, ROWS_SCHEMA, **WRITE_OPTIONS),
                     pq.ParquetWriter(tmp / s / SAMPLES_FILE, SAMPLES_SCHEMA, **WRITE_OPTIONS),
                 )
+                stack.callback(writers[s][0].close)
+                stack.callback(writers[s][1].close)
+            if tables is None:
+                parsed = iter_tables(
+                    files,
+                    ids=ids if ids is not None else dataset_ids(files),
+                    block_bytes=block_bytes,
+                    workers=DEFAULT_WORKERS if workers is None else resolve_workers(workers),
+                )
+            else:
+                parsed = iter(tables(files))
+            stack.callback(getattr(parsed, "close", lambda: None))  # ends the pool on an error
+            # One writing thread per split (parquet encoding releases the GIL): a split's recordings are written in
+            # order, while this thread cuts the next recording and the pool parses the next file.
+            threads = {s: ThreadPoolExecutor(1, thread_name_prefix=f"ngsim-write-{s}") for s in splits}
+            for pool in threads.values():
+                stack.callback(pool.shutdown, wait=True, cancel_futures=True)
             for path in files:
-                table = read_table(path)
+                table = next(parsed)  # not zip(): its reused result tuple would keep the last table alive
                 file_samples = 0
                 file_splits: set[str] = set()
+                written: list[Future[None]] = []
                 for rec in iter_recordings(table, splits=splits, chunk_frames=None):
                     file_splits.add(rec.split)
                     st = stats[rec.split]
                     tgt = highway_targets(rec, spec, params)
                     rec_i = len(st["recordings"])
-                    _write_recording(writers[rec.split], rec, rec_i, tgt, st["samples"], lut)
+                    written.append(
+                        threads[rec.split].submit(
+                            _write_recording, writers[rec.split], rec, rec_i, tgt, st["samples"], lut
+                        )
+                    )
                     st["recordings"].append({
                         "name": rec.name, "source": str(rec.source), "dataset_id": rec.dataset_id,
                         "parity": rec.parity, "rows": [st["rows"], st["rows"] + len(rec)],
@@ -182,6 +244,8 @@ def prepare_highway(
                     st["rows"] += len(rec)
                     st["samples"] += len(tgt)
                     file_samples += len(tgt)
+                for done in written:  # one file's recordings in memory at most; a write error surfaces here
+                    done.result()
                 for s in file_splits:
                     stats[s]["files"] += 1
                 sources.append(
@@ -189,18 +253,14 @@ def prepare_highway(
                     | {
                         "split": READER_SPLITS,
                         "rows": len(table),
-                        "frames": int(len(np.unique(table.frame))),
-                        "agents": int(len(np.unique(table.vehicle))),
+                        "frames": _distinct(table.frame),
+                        "agents": _distinct(table.vehicle),
                         "samples": file_samples,
                     }
                 )
                 del table
                 if progress:
                     progress(path)
-        finally:
-            for w in writers.values():
-                w[0].close()
-                w[1].close()
         manifest = {
             "dataset": spec.name,
             "layout": LAYOUT,

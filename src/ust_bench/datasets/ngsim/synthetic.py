@@ -207,161 +207,230 @@ def simulate(n_vehicles: int, duration_s: float, seed: int, cfg: HighwayConfig |
     rng = np.random.default_rng(seed)
     fleet = _make_fleet(rng, n_vehicles, duration_s, cfg)
     n_frames = int(round(duration_s / FRAME_DT))
-    n_lanes = cfg.n_lanes
     lc_every = max(1, round(cfg.lc_every / FRAME_DT))
-
-    # State of every vehicle (index = arrival order); `on` marks vehicles on the road.
-    y = np.zeros(n_vehicles)
-    v = np.zeros(n_vehicles)
-    acc = np.zeros(n_vehicles)
-    lane = fleet.entry_lane.copy()
-    x = np.zeros(n_vehicles)
-    lc_start = np.full(n_vehicles, -1, dtype=np.int64)  # frame a running lane change started, -1 if none
-    lc_from = np.zeros(n_vehicles)
-    lc_to = np.zeros(n_vehicles)
-    last_lc_end = np.full(n_vehicles, -(10**9), dtype=np.int64)
-    vid = np.zeros(n_vehicles, dtype=np.int64)  # NGSIM id, by order of entry
-    on = np.zeros(n_vehicles, dtype=bool)
-    done = np.zeros(n_vehicles, dtype=bool)
-    next_id = 1
-    queue_head = np.zeros(n_lanes + 1, dtype=np.int64)  # per entry lane: position in its arrival list
-    arrivals_by_lane = [np.flatnonzero(fleet.entry_lane == k) for k in range(n_lanes + 1)]
-
+    st = _initial_traffic(fleet, n_vehicles, cfg.n_lanes)
     out: list[tuple[np.ndarray, ...]] = []
     for f in range(n_frames):
         now = f * FRAME_DT
-        idx = np.flatnonzero(on)
-
-        # --- insertion at the upstream edge of each lane (and of the ramp), if the first gap allows it
-        for k in range(n_lanes + 1):
-            q = arrivals_by_lane[k]
-            h = queue_head[k]
-            if h >= len(q) or fleet.arrival[q[h]] > now:
-                continue
-            i = q[h]
-            in_lane = idx[lane[idx] == k]
-            v_ins = fleet.v0[i]
-            if len(in_lane):
-                j = in_lane[np.argmin(y[in_lane])]
-                gap = y[j] - fleet.length[j]
-                v_ins = min(v_ins, v[j] + 1.0)
-                if gap < fleet.s0[i] + 0.6 * v_ins * fleet.t_gap[i]:
-                    continue  # wait; the vehicle queues upstream of the section
-            queue_head[k] = h + 1
-            on[i] = True
-            vid[i] = next_id
-            next_id += 1
-            y[i], v[i], lane[i] = 0.0, v_ins, k
-            x[i] = _centre(np.array([k]), np.array([0.0]), cfg)[0]
-        idx = np.flatnonzero(on)
+        _insert_arrivals(st, fleet, cfg, now)
+        idx = np.flatnonzero(st.on)
         if len(idx) == 0:
             continue
+        order = _car_following(st, fleet, cfg, idx)
+        _lane_changes(st, fleet, cfg, idx, order, f, lc_every)
+        _kinematics(st, fleet, cfg, idx, f, now)
+        _leave_and_record(st, cfg, idx, f, out)
+    return _to_columns(out, st.vid, fleet, cfg)
 
-        # --- leaders in the car-following lane
-        order = idx[np.lexsort((y[idx], lane[idx]))]
-        same = lane[order[1:]] == lane[order[:-1]]
-        leader = np.full(n_vehicles, -1, dtype=np.int64)
-        leader[order[:-1][same]] = order[1:][same]
-        gap = np.full(n_vehicles, np.inf)
-        dv = np.zeros(n_vehicles)
-        has = leader[idx] >= 0
-        li = leader[idx][has]
-        gap[idx[has]] = y[li] - fleet.length[li] - y[idx[has]]
-        dv[idx[has]] = v[idx[has]] - v[li]
-        # The auxiliary lane ends: a stopped obstacle at its end for vehicles that have not merged.
-        aux = idx[(lane[idx] == n_lanes) & (y[idx] < cfg.aux_end)]
-        end_gap = cfg.aux_end - y[aux]
-        closer = end_gap < gap[aux]
-        gap[aux[closer]] = end_gap[closer]
-        dv[aux[closer]] = v[aux[closer]]
-        acc_all = _idm(v, fleet.v0, fleet.t_gap, fleet.a, fleet.b, fleet.s0, gap, dv)
-        acc[idx] = np.clip(acc_all[idx], -9.0, fleet.a[idx])
 
-        # --- lane changes (MOBIL-like), evaluated once per lc_every for each vehicle not already changing
-        cand = idx[(lc_start[idx] < 0) & ((f + fleet.phase[idx]) % lc_every == 0) & (f - last_lc_end[idx] > 20)]
-        if len(cand):
-            by_lane = {}
-            for k in range(n_lanes + 1):
-                members = order[lane[order] == k]
-                by_lane[k] = (members, y[members])
-            for i in cand.tolist():
-                li_ = int(lane[i])
-                mandatory = li_ == n_lanes
-                if mandatory:
-                    if y[i] < cfg.ramp_junction + cfg.merge_start:
-                        continue
-                    targets = [n_lanes - 1]
-                else:
-                    targets = [t for t in (li_ - 1, li_ + 1) if 0 <= t < n_lanes]
-                best, best_gain = -1, -np.inf
-                for tl in targets:
-                    members, ys = by_lane[tl]
-                    p = int(np.searchsorted(ys, y[i]))
-                    lead = int(members[p]) if p < len(members) else -1
-                    fol = int(members[p - 1]) if p > 0 else -1
-                    gap_lead = (y[lead] - fleet.length[lead] - y[i]) if lead >= 0 else np.inf
-                    gap_fol = (y[i] - fleet.length[i] - y[fol]) if fol >= 0 else np.inf
-                    if gap_lead < 1.0 or gap_fol < 1.0:
-                        continue
-                    dv_lead = v[i] - (v[lead] if lead >= 0 else v[i])
-                    a_self = _idm(v[i : i + 1], fleet.v0[i], fleet.t_gap[i], fleet.a[i], fleet.b[i], fleet.s0[i],
-                                  np.array([gap_lead]), np.array([dv_lead]))[0]  # fmt: skip
-                    gain_fol = 0.0
-                    if fol >= 0:
-                        a_fol_new = _idm(v[fol : fol + 1], fleet.v0[fol], fleet.t_gap[fol], fleet.a[fol],
-                                         fleet.b[fol], fleet.s0[fol], np.array([gap_fol]),
-                                         np.array([v[fol] - v[i]]))[0]  # fmt: skip
-                        limit = 1.5 * cfg.b_safe if mandatory else cfg.b_safe
-                        if a_fol_new < -limit:
-                            continue
-                        gain_fol = a_fol_new - acc[fol]
-                    gain = a_self - acc[i] + cfg.politeness * gain_fol
-                    if (mandatory or gain > cfg.lc_threshold) and gain > best_gain:
-                        best, best_gain = tl, gain
-                if best < 0:
-                    continue
-                lc_start[i] = f
-                lc_from[i] = x[i]
-                lc_to[i] = (best + 0.5) * cfg.lane_width
-                lane[i] = best
-                acc[i] = min(acc[i], 0.0) if mandatory else acc[i]
-                for k in {li_, best}:  # keep the per-lane lists current for the next candidate
-                    members = order[lane[order] == k]
-                    members = members[np.argsort(y[members], kind="stable")]
-                    by_lane[k] = (members, y[members])
+@dataclass
+class _Traffic:
+    """State of every vehicle (index = arrival order) while the simulation runs; ``on`` marks those on the road."""
 
-        # --- kinematics (ballistic update that never reverses)
-        vi = v[idx]
-        ai = acc[idx]
-        v_new = vi + ai * FRAME_DT
-        stop = v_new < 0
-        dy = np.where(
-            stop, np.where(ai < 0, -(vi**2) / (2 * np.where(ai < 0, ai, -1.0)), 0.0), (vi + v_new) / 2 * FRAME_DT
-        )
-        y[idx] += dy
-        v[idx] = np.maximum(v_new, 0.0)
-        changing = idx[lc_start[idx] >= 0]
-        phase = (f + 1 - lc_start[changing]) / fleet.lc_frames[changing]
-        x[changing] = (
-            lc_from[changing] + (lc_to[changing] - lc_from[changing]) * (1 - np.cos(np.pi * np.minimum(phase, 1.0))) / 2
-        )
-        finished = changing[phase >= 1.0]
-        lc_start[finished] = -1
-        last_lc_end[finished] = f
-        steady = idx[lc_start[idx] < 0]
-        sway = cfg.wander * np.sin(2 * np.pi * (now / fleet.wander_period[steady]) + fleet.wander_phase[steady])
-        x[steady] = _centre(lane[steady], y[steady], cfg) + sway
+    y: np.ndarray  # m, front bumper along the road
+    v: np.ndarray  # m/s
+    acc: np.ndarray  # m/s^2
+    lane: np.ndarray  # internal lane of car following (the target lane from the start of a lane change)
+    x: np.ndarray  # m, lateral centre from the left edge
+    lc_start: np.ndarray  # frame a running lane change started, -1 if none
+    lc_from: np.ndarray  # m, lateral position where it started
+    lc_to: np.ndarray  # m, lateral centre of its target lane
+    last_lc_end: np.ndarray  # frame the last lane change ended
+    vid: np.ndarray  # NGSIM id, by order of entry (0 before entry)
+    on: np.ndarray  # bool, on the road
+    done: np.ndarray  # bool, left at the downstream edge
+    next_id: int  # NGSIM id of the next vehicle to enter
+    queue_head: np.ndarray  # per entry lane: position in its arrival list
+    arrivals_by_lane: list[np.ndarray]  # per entry lane: its vehicles in arrival order
 
-        # --- leave at the downstream edge; record the rest
-        gone = idx[y[idx] > cfg.length]
-        on[gone] = False
-        done[gone] = True
-        idx = idx[y[idx] <= cfg.length]
-        if len(idx):
-            out.append((np.full(len(idx), f + cfg.first_frame, dtype=np.int64), idx.copy(), x[idx].copy(),
-                        y[idx].copy(), v[idx].copy(), acc[idx].copy()))  # fmt: skip
 
-    return _to_columns(out, vid, fleet, cfg)
+def _initial_traffic(fleet: _Fleet, n_vehicles: int, n_lanes: int) -> _Traffic:
+    """An empty road with every vehicle queued at its entry lane."""
+    return _Traffic(
+        y=np.zeros(n_vehicles),
+        v=np.zeros(n_vehicles),
+        acc=np.zeros(n_vehicles),
+        lane=fleet.entry_lane.copy(),
+        x=np.zeros(n_vehicles),
+        lc_start=np.full(n_vehicles, -1, dtype=np.int64),
+        lc_from=np.zeros(n_vehicles),
+        lc_to=np.zeros(n_vehicles),
+        last_lc_end=np.full(n_vehicles, -(10**9), dtype=np.int64),
+        vid=np.zeros(n_vehicles, dtype=np.int64),
+        on=np.zeros(n_vehicles, dtype=bool),
+        done=np.zeros(n_vehicles, dtype=bool),
+        next_id=1,
+        queue_head=np.zeros(n_lanes + 1, dtype=np.int64),
+        arrivals_by_lane=[np.flatnonzero(fleet.entry_lane == k) for k in range(n_lanes + 1)],
+    )
+
+
+def _insert_arrivals(st: _Traffic, fleet: _Fleet, cfg: HighwayConfig, now: float) -> None:
+    """Insert the next arrival at the upstream edge of each lane (and of the ramp), if the first gap allows it."""
+    y, v, lane = st.y, st.v, st.lane
+    idx = np.flatnonzero(st.on)
+    for k in range(cfg.n_lanes + 1):
+        q = st.arrivals_by_lane[k]
+        h = st.queue_head[k]
+        if h >= len(q) or fleet.arrival[q[h]] > now:
+            continue
+        i = q[h]
+        in_lane = idx[lane[idx] == k]
+        v_ins = fleet.v0[i]
+        if len(in_lane):
+            j = in_lane[np.argmin(y[in_lane])]
+            gap = y[j] - fleet.length[j]
+            v_ins = min(v_ins, v[j] + 1.0)
+            if gap < fleet.s0[i] + 0.6 * v_ins * fleet.t_gap[i]:
+                continue  # wait; the vehicle queues upstream of the section
+        st.queue_head[k] = h + 1
+        st.on[i] = True
+        st.vid[i] = st.next_id
+        st.next_id += 1
+        y[i], v[i], lane[i] = 0.0, v_ins, k
+        st.x[i] = _centre(np.array([k]), np.array([0.0]), cfg)[0]
+
+
+def _car_following(st: _Traffic, fleet: _Fleet, cfg: HighwayConfig, idx: np.ndarray) -> np.ndarray:
+    """IDM acceleration behind the leader in the car-following lane (or the auxiliary lane's end).
+
+    Returns:
+        [n] the vehicles on the road sorted by (lane, y).
+    """
+    n_vehicles, n_lanes = len(st.y), cfg.n_lanes
+    y, v, lane = st.y, st.v, st.lane
+    order = idx[np.lexsort((y[idx], lane[idx]))]
+    same = lane[order[1:]] == lane[order[:-1]]
+    leader = np.full(n_vehicles, -1, dtype=np.int64)
+    leader[order[:-1][same]] = order[1:][same]
+    gap = np.full(n_vehicles, np.inf)
+    dv = np.zeros(n_vehicles)
+    has = leader[idx] >= 0
+    li = leader[idx][has]
+    gap[idx[has]] = y[li] - fleet.length[li] - y[idx[has]]
+    dv[idx[has]] = v[idx[has]] - v[li]
+    # The auxiliary lane ends: a stopped obstacle at its end for vehicles that have not merged.
+    aux = idx[(lane[idx] == n_lanes) & (y[idx] < cfg.aux_end)]
+    end_gap = cfg.aux_end - y[aux]
+    closer = end_gap < gap[aux]
+    gap[aux[closer]] = end_gap[closer]
+    dv[aux[closer]] = v[aux[closer]]
+    acc_all = _idm(v, fleet.v0, fleet.t_gap, fleet.a, fleet.b, fleet.s0, gap, dv)
+    st.acc[idx] = np.clip(acc_all[idx], -9.0, fleet.a[idx])
+    return order
+
+
+def _lane_changes(
+    st: _Traffic, fleet: _Fleet, cfg: HighwayConfig, idx: np.ndarray, order: np.ndarray, f: int, lc_every: int
+) -> None:
+    """Lane changes (MOBIL-like), evaluated once per ``lc_every`` frames for each vehicle not already changing."""
+    n_lanes = cfg.n_lanes
+    y, lane, acc = st.y, st.lane, st.acc
+    cand = idx[(st.lc_start[idx] < 0) & ((f + fleet.phase[idx]) % lc_every == 0) & (f - st.last_lc_end[idx] > 20)]
+    if not len(cand):
+        return
+    by_lane = {}
+    for k in range(n_lanes + 1):
+        members = order[lane[order] == k]
+        by_lane[k] = (members, y[members])
+    for i in cand.tolist():
+        li_ = int(lane[i])
+        mandatory = li_ == n_lanes
+        if mandatory:
+            if y[i] < cfg.ramp_junction + cfg.merge_start:
+                continue
+            targets = [n_lanes - 1]
+        else:
+            targets = [t for t in (li_ - 1, li_ + 1) if 0 <= t < n_lanes]
+        best = _best_lane(st, fleet, cfg, by_lane, i, targets, mandatory)
+        if best < 0:
+            continue
+        st.lc_start[i] = f
+        st.lc_from[i] = st.x[i]
+        st.lc_to[i] = (best + 0.5) * cfg.lane_width
+        lane[i] = best
+        acc[i] = min(acc[i], 0.0) if mandatory else acc[i]
+        for k in {li_, best}:  # keep the per-lane lists current for the next candidate
+            members = order[lane[order] == k]
+            members = members[np.argsort(y[members], kind="stable")]
+            by_lane[k] = (members, y[members])
+
+
+def _best_lane(
+    st: _Traffic,
+    fleet: _Fleet,
+    cfg: HighwayConfig,
+    by_lane: dict[int, tuple[np.ndarray, np.ndarray]],
+    i: int,
+    targets: list[int],
+    mandatory: bool,
+) -> int:
+    """Vehicle ``i``'s safe target lane of largest MOBIL gain above the threshold (any gain if mandatory), or -1."""
+    y, v, acc = st.y, st.v, st.acc
+    best, best_gain = -1, -np.inf
+    for tl in targets:
+        members, ys = by_lane[tl]
+        p = int(np.searchsorted(ys, y[i]))
+        lead = int(members[p]) if p < len(members) else -1
+        fol = int(members[p - 1]) if p > 0 else -1
+        gap_lead = (y[lead] - fleet.length[lead] - y[i]) if lead >= 0 else np.inf
+        gap_fol = (y[i] - fleet.length[i] - y[fol]) if fol >= 0 else np.inf
+        if gap_lead < 1.0 or gap_fol < 1.0:
+            continue
+        dv_lead = v[i] - (v[lead] if lead >= 0 else v[i])
+        a_self = _idm(v[i : i + 1], fleet.v0[i], fleet.t_gap[i], fleet.a[i], fleet.b[i], fleet.s0[i],
+                      np.array([gap_lead]), np.array([dv_lead]))[0]  # fmt: skip
+        gain_fol = 0.0
+        if fol >= 0:
+            a_fol_new = _idm(v[fol : fol + 1], fleet.v0[fol], fleet.t_gap[fol], fleet.a[fol],
+                             fleet.b[fol], fleet.s0[fol], np.array([gap_fol]),
+                             np.array([v[fol] - v[i]]))[0]  # fmt: skip
+            limit = 1.5 * cfg.b_safe if mandatory else cfg.b_safe
+            if a_fol_new < -limit:
+                continue
+            gain_fol = a_fol_new - acc[fol]
+        gain = a_self - acc[i] + cfg.politeness * gain_fol
+        if (mandatory or gain > cfg.lc_threshold) and gain > best_gain:
+            best, best_gain = tl, gain
+    return best
+
+
+def _kinematics(st: _Traffic, fleet: _Fleet, cfg: HighwayConfig, idx: np.ndarray, f: int, now: float) -> None:
+    """Ballistic update that never reverses; lateral motion along a running lane change, else a slow sway."""
+    y, v, x, lc_start = st.y, st.v, st.x, st.lc_start
+    vi = v[idx]
+    ai = st.acc[idx]
+    v_new = vi + ai * FRAME_DT
+    stop = v_new < 0
+    dy = np.where(stop, np.where(ai < 0, -(vi**2) / (2 * np.where(ai < 0, ai, -1.0)), 0.0), (vi + v_new) / 2 * FRAME_DT)
+    y[idx] += dy
+    v[idx] = np.maximum(v_new, 0.0)
+    changing = idx[lc_start[idx] >= 0]
+    phase = (f + 1 - lc_start[changing]) / fleet.lc_frames[changing]
+    lc_from, lc_to = st.lc_from, st.lc_to
+    x[changing] = (
+        lc_from[changing] + (lc_to[changing] - lc_from[changing]) * (1 - np.cos(np.pi * np.minimum(phase, 1.0))) / 2
+    )
+    finished = changing[phase >= 1.0]
+    lc_start[finished] = -1
+    st.last_lc_end[finished] = f
+    steady = idx[lc_start[idx] < 0]
+    sway = cfg.wander * np.sin(2 * np.pi * (now / fleet.wander_period[steady]) + fleet.wander_phase[steady])
+    x[steady] = _centre(st.lane[steady], y[steady], cfg) + sway
+
+
+def _leave_and_record(
+    st: _Traffic, cfg: HighwayConfig, idx: np.ndarray, f: int, out: list[tuple[np.ndarray, ...]]
+) -> None:
+    """Vehicles past the downstream edge leave; the rest are recorded as (frame, vehicle, x, y, v, acc) rows."""
+    y = st.y
+    gone = idx[y[idx] > cfg.length]
+    st.on[gone] = False
+    st.done[gone] = True
+    idx = idx[y[idx] <= cfg.length]
+    if len(idx):
+        out.append((np.full(len(idx), f + cfg.first_frame, dtype=np.int64), idx.copy(), st.x[idx].copy(),
+                    y[idx].copy(), st.v[idx].copy(), st.acc[idx].copy()))  # fmt: skip
 
 
 def _lane_id(x: np.ndarray, y: np.ndarray, cfg: HighwayConfig) -> np.ndarray:

@@ -9,6 +9,9 @@ interchangeable behind one contract:
   encode once and decode the context (:class:`ContextDecoder`, whose ``decode(context [B, D], batch)`` the
   history-only baselines also call); the centerline decoder re-encodes the scene in each candidate lane's frame;
   ``extra`` carries optional inputs (a noise ``generator``), and decoders ignore keys they do not use;
+- ``exportable``: the decoder also has ``decode_tensors(context [B, D], hist [B, Th, 2], hist_mask [B, Th],
+  noise [B, K, Z] | None) -> traj [B, K, Tf, 2]``, the same decode on plain tensors with the noise given, which
+  TorchScript compiles and ONNX traces (``models/export.py``); ``decode`` is a thin wrapper of it;
 - ``loss(pred, batch, weight [B] | None) -> scalar`` with the decoder's own training criterion;
 - ``num_modes``: K, the number of trajectories per sample;
 - declared capabilities, read by the CLI and the LightningModule instead of probing: ``needs_lanes`` (batches
@@ -70,7 +73,20 @@ def target_state(batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
         state: [B, STATE_DIM] ``(x, y, vx, vy, has_vel)`` with velocity in m/step from the last two observed
         points; last_pos: [B, 2] last observed position (m), the origin the decoders' displacements start from.
     """
-    last_pos, vel, _, has_vel = last_observed_state(batch.hist, batch.hist_mask)  # [B, 2], [B, 2], _, [B]
+    return history_state(batch.hist, batch.hist_mask)
+
+
+def history_state(hist: torch.Tensor, hist_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`target_state` on plain tensors.
+
+    Args:
+        hist: [B, Th, 2] target history (m, target frame).
+        hist_mask: [B, Th] bool, observed steps.
+
+    Returns:
+        state: [B, STATE_DIM]; last_pos: [B, 2] (as :func:`target_state`).
+    """
+    last_pos, vel, _, has_vel = last_observed_state(hist, hist_mask)  # [B, 2], [B, 2], _, [B]
     state = torch.cat([last_pos, vel, has_vel.unsqueeze(1).to(last_pos.dtype)], dim=1)  # [B, 5]
     return state, last_pos
 
@@ -84,12 +100,17 @@ class Decoder(nn.Module, ABC):
         fut_steps: Tf, predicted steps.
     """
 
-    #: K, trajectories per sample.
-    num_modes: int = 1
+    #: K, trajectories per sample (an int). Not annotated: under ``from __future__ import annotations`` the
+    #: annotation is the string ``"int"``, which TorchScript cannot read when it types a subclass's attribute.
+    num_modes = 1
     #: Batches must carry candidate centerlines (a lane table); without them the CLI falls back to ``variety``.
     needs_lanes: ClassVar[bool] = False
     #: Takes ``num_modes``, ``noise_dim`` and ``noise_scale`` (noise-injected modes).
     stochastic: ClassVar[bool] = False
+    #: Has ``decode_tensors`` (module docstring), so ``ust-bench export`` can write it as TorchScript and ONNX.
+    exportable: ClassVar[bool] = False
+    #: Why not, for a decoder that is not exportable (``ust-bench export`` says it).
+    not_exportable_because: ClassVar[str] = "it has no decode_tensors (models/decoders/base.py)"
 
     def __init__(self, context_dim: int, hist_steps: int, fut_steps: int) -> None:
         super().__init__()
@@ -127,6 +148,7 @@ class Decoder(nn.Module, ABC):
 class ContextDecoder(Decoder):
     """A decoder of one pooled context per sample: ``forward`` encodes the batch once and calls :meth:`decode`."""
 
+    @torch.jit.unused  # TorchScript compiles ``decode_tensors`` (plain tensors), not the Batch entry point
     def forward(self, encoder: Callable[[Batch], torch.Tensor], batch: Batch, **extra: Any) -> Prediction:
         return self.decode(encoder(batch), batch, **extra)
 

@@ -374,6 +374,10 @@ class CenterlineDecoder(Decoder):
     """
 
     needs_lanes = True  # batches must carry candidate centerlines (a lane table); the CLI falls back
+    not_exportable_because = (
+        "its inference encodes each sample once per usable candidate lane, a data-dependent number of copies "
+        "(plan_frames), which neither TorchScript nor ONNX captures as written"
+    )
     stochastic = True  # the filler modes are noise-injected
 
     def __init__(

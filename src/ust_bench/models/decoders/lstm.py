@@ -22,7 +22,7 @@ from torch import nn
 
 from ust_bench.data.batch import Batch
 from ust_bench.losses import masked_l2
-from ust_bench.models.decoders.base import STATE_DIM, ContextDecoder, Prediction, target_state
+from ust_bench.models.decoders.base import STATE_DIM, ContextDecoder, Prediction, history_state
 
 OUTPUTS: Final[tuple[str, ...]] = ("displacement", "residual", "position")
 
@@ -71,7 +71,8 @@ class LSTMTrunk(nn.Module):
         Returns:
             [N, Tf, 2] positions (m).
         """
-        seq = self.drop(x).unsqueeze(1).expand(-1, self.fut_steps, -1)  # [N, Tf, in_dim]
+        x = self.drop(x) if self.training else x  # dropout is the identity in eval: skip its call
+        seq = x.unsqueeze(1).expand(-1, self.fut_steps, -1)  # [N, Tf, in_dim]
         out, _ = self.lstm(seq)  # [N, Tf, H]
         y = self.head(out)  # [N, Tf, 2]
         if self.output == "position":
@@ -99,6 +100,7 @@ class LSTMDecoder(ContextDecoder):
     """
 
     num_modes = 1
+    exportable = True  # decode_tensors: TorchScript and ONNX
 
     def __init__(
         self,
@@ -119,10 +121,26 @@ class LSTMDecoder(ContextDecoder):
         self.trunk = LSTMTrunk(in_dim, hidden, fut_steps, num_layers, dropout, output)
 
     def decode(self, context: torch.Tensor, batch: Batch, **extra: Any) -> Prediction:
-        state, last_pos = target_state(batch)  # [B, 5], [B, 2]
+        return Prediction(traj=self.decode_tensors(context, batch.hist, batch.hist_mask))  # [B, 1, Tf, 2]
+
+    def decode_tensors(
+        self, context: torch.Tensor, hist: torch.Tensor, hist_mask: torch.Tensor, noise: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Decode on plain tensors (the export contract, ``models/decoders/base.py``).
+
+        Args:
+            context: [B, D] encoder output.
+            hist: [B, Th, 2] target history (m, target frame).
+            hist_mask: [B, Th] bool, observed steps.
+            noise: ignored (the decoder is deterministic).
+
+        Returns:
+            [B, 1, Tf, 2] positions (m, target frame).
+        """
+        state, last_pos = history_state(hist, hist_mask)  # [B, 5], [B, 2]
         x = torch.cat([context, state], dim=1) if self.use_state else context  # [B, D + 5]
         traj = self.trunk(x, last_pos, state[:, 2:4])  # [B, Tf, 2]
-        return Prediction(traj=traj.unsqueeze(1))  # [B, 1, Tf, 2]
+        return traj.unsqueeze(1)  # [B, 1, Tf, 2]
 
     def loss(self, pred: Prediction, batch: Batch, weight: torch.Tensor | None = None) -> torch.Tensor:
         return masked_l2(pred.traj[:, 0], batch.fut, batch.fut_mask, weight, squared=self.squared)

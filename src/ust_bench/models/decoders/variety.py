@@ -22,7 +22,7 @@ import torch
 
 from ust_bench.data.batch import Batch
 from ust_bench.losses import variety_loss
-from ust_bench.models.decoders.base import STATE_DIM, ContextDecoder, Prediction, target_state
+from ust_bench.models.decoders.base import STATE_DIM, ContextDecoder, Prediction, history_state
 from ust_bench.models.decoders.lstm import LSTMTrunk
 
 
@@ -45,6 +45,7 @@ class VarietyDecoder(ContextDecoder):
     """
 
     stochastic = True  # K noise-injected samples
+    exportable = True  # decode_tensors, with the noise as an input: TorchScript and ONNX
 
     def __init__(
         self,
@@ -90,16 +91,38 @@ class VarietyDecoder(ContextDecoder):
         """
         b, k = context.shape[0], self.num_modes
         z = torch.randn(b, k, self.noise_dim, generator=generator, device=context.device, dtype=context.dtype)
-        z = z * self.noise_scale  # [B, K, Z]
+        return Prediction(traj=self.decode_tensors(context, batch.hist, batch.hist_mask, z))  # [B, K, Tf, 2]
+
+    def decode_tensors(
+        self, context: torch.Tensor, hist: torch.Tensor, hist_mask: torch.Tensor, noise: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Decode K samples on plain tensors, the noise given (the export contract, ``models/decoders/base.py``).
+
+        Args:
+            context: [B, D] encoder output.
+            hist: [B, Th, 2] target history (m, target frame).
+            hist_mask: [B, Th] bool, observed steps.
+            noise: [B, K, Z] standard-normal draws (``Z = noise_dim``), scaled by ``noise_scale`` here.
+
+        Returns:
+            [B, K, Tf, 2] positions (m, target frame).
+
+        Raises:
+            ValueError: ``noise`` missing or not [B, K, Z].
+        """
+        b, k = context.shape[0], self.num_modes
+        if noise is None or list(noise.shape) != [b, k, self.noise_dim]:
+            got = "None" if noise is None else str(list(noise.shape))
+            raise ValueError(f"VarietyDecoder needs noise [B, K, Z] = {[b, k, self.noise_dim]}, got {got}")
+        z = noise * self.noise_scale  # [B, K, Z]
         parts = [context.unsqueeze(1).expand(-1, k, -1), z]  # [B, K, D], [B, K, Z]
-        state, last_pos = target_state(batch)  # [B, 5], [B, 2]
+        state, last_pos = history_state(hist, hist_mask)  # [B, 5], [B, 2]
         if self.use_state:
             parts.append(state.unsqueeze(1).expand(-1, k, -1))  # [B, K, 5]
         x = torch.cat(parts, dim=2).reshape(b * k, -1)  # [B*K, D + Z + 5]
         origin = last_pos.unsqueeze(1).expand(-1, k, -1).reshape(b * k, 2)  # [B*K, 2]
         base = state[:, 2:4].unsqueeze(1).expand(-1, k, -1).reshape(b * k, 2)  # [B*K, 2] last velocity
-        traj = self.trunk(x, origin, base).view(b, k, self.fut_steps, 2)  # [B, K, Tf, 2]
-        return Prediction(traj=traj)
+        return self.trunk(x, origin, base).view(b, k, self.fut_steps, 2)  # [B, K, Tf, 2]
 
     def loss(self, pred: Prediction, batch: Batch, weight: torch.Tensor | None = None) -> torch.Tensor:
         return variety_loss(pred.traj, batch.fut, batch.fut_mask, weight, squared=self.squared)
