@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
 import subprocess
 import sys
@@ -22,20 +21,11 @@ import tempfile
 import time
 from pathlib import Path
 
+from machine import cpu_model
 from ust_bench.paths import real_data_root
 
 EVAL = real_data_root() / "apolloscape" / "official_test_eval_data"
 CLI = Path(sys.executable).with_name("ust-bench")
-
-
-def _cpu() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def wall(cmd: list[str], repeat: int, env: dict[str, str]) -> float:
@@ -69,7 +59,7 @@ def main() -> None:
         }
     torch_s = out["import_torch_s"]
     out |= {f"{k[:-2]}_over_torch": round(out[k] / torch_s, 3) for k in ("help_s", "score_s", "table_s")}
-    out |= {"target": "each command under 0.5 x import torch", "repeat": args.repeat, "machine": _cpu()}
+    out |= {"target": "each command under 0.5 x import torch", "repeat": args.repeat, "machine": cpu_model()}
     out["met"] = all(out[f"{k}_over_torch"] < 0.5 for k in ("help", "score", "table"))
     if args.json:
         print(json.dumps(out))

@@ -29,7 +29,6 @@ import argparse
 import contextlib
 import json
 import os
-import platform
 import sys
 import tempfile
 import time
@@ -44,6 +43,7 @@ if "OMP_WAIT_POLICY" not in os.environ and "--omp-passive" in sys.argv:
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
+from machine import cpu_model  # noqa: E402
 from ust_bench.bench.export import ONNX_EXTRA_HINT, export_network  # noqa: E402
 from ust_bench.bench.runner import (  # noqa: E402
     make_datamodule,
@@ -57,16 +57,6 @@ from ust_bench.models.export import quiet_jit  # noqa: E402
 from ust_bench.paths import real_data_root  # noqa: E402
 
 SIZES = (1, 8, 64)
-
-
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def tiny_checkpoint(decoder: str, workdir: Path) -> Path:
@@ -211,7 +201,7 @@ def main() -> None:
         submission_s = time.perf_counter() - t0
 
     out = {
-        "machine": cpu_name(),
+        "machine": cpu_model(),
         "cores": os.cpu_count(),
         "threads": args.threads,
         "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", "default"),

@@ -42,6 +42,7 @@ from typing import Any, Final
 import numpy as np
 import pyarrow.csv as pacsv
 
+from machine import cpu_model
 from ust_bench.data import archives
 from ust_bench.data.archives import list_members
 from ust_bench.data.datamodule import PointSetDataModule
@@ -56,17 +57,6 @@ DATA = real_data_root()
 AV2_DIR = DATA / "argoverse2" / "forecasting_scenarios" / "0a1e6f0a-1817-4a98-b02e-db8c9327d151"
 TARGET_PER_S: Final[float] = 300.0  # sequences/s of the end-to-end prepare on 2 cores
 TARGET_OF_BARE: Final[float] = 0.5  # ... and at least half pyarrow's bare read of the same files
-
-
-def cpu_model() -> str:
-    """The CPU's model name (what ``lscpu | grep 'Model name'`` prints)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return "unknown"
 
 
 def _cpu_s() -> float:

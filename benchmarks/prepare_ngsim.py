@@ -46,20 +46,11 @@ from typing import Any, Final
 
 import numpy as np
 
+from machine import cpu_model
+
 ROWS_TARGET_PER_S: Final[float] = 500_000.0  # issue 5: parsing + windowing on 2 cores
 ROWS_PER_VEHICLE: Final[float] = 320.0  # rows one synthetic vehicle contributes on the default road, roughly
 BATCH: Final[int] = 128  # the paper's batch size
-
-
-def cpu_model() -> str:
-    """The CPU's model name (what ``lscpu | grep 'Model name'`` prints)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return "unknown"
 
 
 def peak_rss_mb() -> float:

@@ -306,7 +306,7 @@ def real_files() -> Path:
     return require_data("ethucy", "all_data")
 
 
-@pytest.mark.parametrize("fold", [pytest.param(f, marks=pytest.mark.slow) if f == "univ" else f for f in ETHUCY.folds])
+@pytest.mark.parametrize("fold", ETHUCY.folds)
 def test_real_window_and_sample_counts(fold: str) -> None:
     """Windows and samples of each test scene, our reader against the loader re-implementation (exact)."""
     root = real_files()
@@ -333,17 +333,8 @@ def test_real_train_and_val_parts_are_the_loaders_windows_cut_at_80_percent() ->
 
 
 @pytest.fixture(scope="module")
-def real_test_scenes(tmp_path_factory: pytest.TempPathFactory) -> dict[str, PointSetDataModule]:
-    """Each fold's test scene prepared alone (the test split of a datamodule given only those files)."""
-    root = real_files()
-    cache = tmp_path_factory.mktemp("ethucy_real")
-    out = {}
-    for fold, stems in TEST_FILES.items():
-        dm = PointSetDataModule(ENTRY, raw=[root / f"{s}.txt" for s in stems], fold=fold, cache_root=cache)
-        dm.prepare_data()
-        dm.setup()
-        out[fold] = dm
-    return out
+def real_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp("ethucy_real")
 
 
 #: Our CV and Linear rows on the released files (docs/results.md), ADE / FDE in m.
@@ -355,16 +346,18 @@ MEASURED = {
 }  # fmt: skip
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("baseline", ["cv", "linear"])
-def test_real_cv_and_linear_rows_against_an_independent_computation(
-    baseline: str, real_test_scenes: dict[str, PointSetDataModule]
-) -> None:
+@pytest.mark.parametrize("fold", [pytest.param(f, marks=pytest.mark.slow) if f == "univ" else f for f in ETHUCY.folds])
+def test_real_cv_and_linear_rows_against_an_independent_computation(fold: str, real_cache: Path) -> None:
+    """Each fold's test scene, prepared alone and scored through the pipeline, against numpy on the loader's windows
+    (univ, 24,334 samples of ~360 points, is slow)."""
     root = real_files()
-    model = (ConstantVelocity if baseline == "cv" else LeastSquaresLine)(ETHUCY.hist_steps, ETHUCY.fut_steps)
-    for fold, dm in real_test_scenes.items():
+    dm = PointSetDataModule(ENTRY, raw=[root / f"{s}.txt" for s in TEST_FILES[fold]], fold=fold, cache_root=real_cache)
+    dm.prepare_data()
+    dm.setup()
+    windows = [w for s in TEST_FILES[fold] for w in sgan_loader(root / f"{s}.txt")]
+    for baseline, cls in (("cv", ConstantVelocity), ("linear", LeastSquaresLine)):
+        model = cls(ETHUCY.hist_steps, ETHUCY.fut_steps)
         values, count = runner.evaluate(model, dm.loader("test", batch_size=512), list(ETHUCY.metrics))
-        windows = [w for s in TEST_FILES[fold] for w in sgan_loader(root / f"{s}.txt")]
         ade, fde = reference_errors(windows, baseline)
         assert (values["windows"], count) == REAL_COUNTS[fold]
         assert values["ade"] == pytest.approx(ade, rel=1e-5) and values["fde"] == pytest.approx(fde, rel=1e-5)

@@ -1,7 +1,7 @@
 """Synthetic Argoverse 1 forecasting sequences with a matching lane map in both map formats (paper section IV-A,
 Argoverse; the embedded default of ``make demo`` for the centerline multimodal decoder).
 
-Formats written (facts in ``shared/data/argoverse1/SOURCE.md`` and ``argoverse2/SOURCE.md``):
+Formats written (argoverse-api's forecasting loader and map API, av2-api's ``data_schema.py``):
 
 - one argoverse-api forecasting CSV ``<n>.csv`` per sequence, header ``TIMESTAMP,TRACK_ID,OBJECT_TYPE,X,Y,CITY_NAME``:
   50 timestamps (nominally 10 Hz, jittered by a few ms, an occasional missed sweep of 0.2 s), exactly one ``AGENT``

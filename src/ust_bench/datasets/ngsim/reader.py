@@ -72,7 +72,7 @@ FRAME_STRIDE: Final[int] = 2
 HIST_FRAMES: Final[int] = 30
 FUT_FRAMES: Final[int] = 50
 
-#: The 18 raw columns, in file order (NGSIM trajectory documentation, quoted in ../shared/data/ngsim/SOURCE.md).
+#: The 18 raw columns, in file order (the NGSIM trajectory data documentation, FHWA).
 COLUMNS: Final[tuple[str, ...]] = (
     "Vehicle_ID",
     "Frame_ID",

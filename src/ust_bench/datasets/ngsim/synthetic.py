@@ -2,7 +2,7 @@
 
 This is the embedded default and the reader-test fixture for the NGSIM benchmark (issue 5; paper section IV-A,
 "NGSIM"). It writes exactly the raw format that :mod:`ust_bench.datasets.ngsim.reader` reads: 18 whitespace-separated
-columns, feet, 10 Hz (column list in ``../shared/data/ngsim/SOURCE.md``). It cannot reproduce the paper's
+columns, feet, 10 Hz (the column list of the NGSIM trajectory data documentation, FHWA). It cannot reproduce the paper's
 numbers: the traffic is simulated, not NGSIM's.
 
 The simulation, in metres and seconds internally (converted to feet only when the file is written):
