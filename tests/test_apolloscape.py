@@ -219,3 +219,17 @@ def test_real_test_input_sequences_and_considered_objects(apollo_eval: Path) -> 
         # frame holds only type-5 objects, then gets its 6 frames in a submission.
         ids = sorted(int(x) for x in line)
         assert ids == sorted(rec.track[last].tolist()) == targets
+
+
+@pytest.mark.parametrize("span", [50, 10**12])
+def test_first_duplicate_finds_the_same_pair_on_both_paths(span: int) -> None:
+    """Small key ranges are checked by counting, wide ones by sorting; both name the first repeated key's rows."""
+    from ust_bench.errors import first_duplicate
+
+    rng = np.random.default_rng(3)
+    key = rng.choice(span, size=40, replace=False).astype(np.int64)
+    assert first_duplicate(key) is None
+    dup = key.copy()
+    dup[30] = dup[7]
+    assert first_duplicate(dup) == (7, 30)
+    assert first_duplicate(key[:1]) is None

@@ -389,3 +389,35 @@ def test_av2_bad_input_names_file_row_and_field(
         read_av2_scenario(p)
     err = exc.value
     assert err.path == p and err.line == row and err.field == field
+
+
+def test_prepared_samples_keep_the_split_rules_numeric_order(tmp_path: Path) -> None:
+    """Each split's shards hold its sequences in the split rule's numeric order (2 before 10), as before archives
+    were accepted, so seeded runs on a prepared directory do not move."""
+    from ust_bench.data.datamodule import PointSetDataModule
+    from ust_bench.datasets import DATASETS
+
+    raw = tmp_path / "raw"
+    raw.mkdir()
+    for seq in (1, 2, 3, 10, 11, 20, 100):
+        _write(raw, _fixture_rows(), name=f"{seq}.csv")
+    dm = PointSetDataModule(DATASETS["argoverse"], raw=raw, cache_root=tmp_path / "cache", workers=2)
+    directory, manifest, _ = dm.run_prepare()
+    for split, files in dm.splits().items():
+        names = pq.read_table(directory / split, columns=["recording"]).column("recording").to_pylist()
+        assert names == [p.stem for p in files] and names == sorted(names, key=int)
+    assert manifest["splits"]["train"]["samples"] + manifest["splits"]["val"]["samples"] == 7
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_timestamp_ranks_equal_np_unique(seed: int) -> None:
+    from ust_bench.datasets.argoverse.reader import timestamp_ranks
+
+    rng = np.random.default_rng(seed)
+    ts = np.repeat(np.cumsum(rng.uniform(0.05, 0.15, 50)), rng.integers(1, 5, 50))  # sorted, with repeats
+    for values in (ts, rng.permutation(ts), ts[:1]):
+        uniq, rank = timestamp_ranks(values)
+        ref_u, ref_r = np.unique(values, return_inverse=True)
+        np.testing.assert_array_equal(uniq, ref_u)
+        np.testing.assert_array_equal(rank, ref_r.reshape(-1))
+        assert rank.dtype == np.int64

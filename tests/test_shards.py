@@ -345,7 +345,9 @@ def test_workers_give_the_same_shards_byte_for_byte(many_raw: Path, tmp_path: Pa
         assert set(TIMING_FIELDS) <= set(manifest)  # the only fields that may differ
     assert prepared_files(out[2]) == prepared_files(out[1]) and len(prepared_files(out[1])) == 2
     assert manifest_without_timing(out[2]) == manifest_without_timing(out[1])
-    assert seen[1] == seen[2] == sorted(p.name for p in many_raw.glob("*.txt"))  # in the parent, in order
+    in_split_order = [p.name for paths in splits.values() for p in paths]  # each split in its reader's order
+    assert seen[1] == seen[2] == in_split_order  # in the parent, in order
+    assert sorted(in_split_order) == sorted(p.name for p in many_raw.glob("*.txt"))
 
 
 def test_a_bad_file_fails_alike_with_workers(many_raw: Path, tmp_path: Path) -> None:

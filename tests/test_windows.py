@@ -359,3 +359,17 @@ def test_empty_recording_and_anchor_without_target() -> None:
     assert len(window_recording(make_rec([]), TOY, ALL)) == 0
     only_context = make_rec([(s, 1, 5, 0.0, 0.0) for s in range(5)])
     assert len(window_recording(only_context, TOY, ALL)) == 0
+
+
+@pytest.mark.parametrize("spread", [5, 10**9])
+def test_dense_codes_equal_np_unique(spread: int) -> None:
+    """The counting path (small id range) and the sorting path (wide range) both give np.unique's answer."""
+    from ust_bench.data.windows import dense_codes
+
+    rng = np.random.default_rng(spread % 97)
+    values = rng.integers(-3, spread, 200).astype(np.int64)
+    uniq, code = dense_codes(values)
+    ref_u, ref_c = np.unique(values, return_inverse=True)
+    np.testing.assert_array_equal(uniq, ref_u)
+    np.testing.assert_array_equal(code, ref_c.reshape(-1))
+    np.testing.assert_array_equal(uniq[code], values)

@@ -48,6 +48,11 @@ def first_duplicate(key: np.ndarray) -> tuple[int, int] | None:
     """
     import numpy as np
 
+    if len(key) < 2:
+        return None
+    lo, hi = int(key.min()), int(key.max())
+    if hi - lo <= 8 * len(key) + 4096 and np.bincount(key - lo).max() <= 1:  # small key range: count, no sort
+        return None
     order = np.argsort(key, kind="stable")  # equal keys keep row order
     dup = np.flatnonzero(key[order][1:] == key[order][:-1])
     if not len(dup):

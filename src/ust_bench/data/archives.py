@@ -145,9 +145,13 @@ def sort_sources(sources: Iterable[Source]) -> list[Source]:
     return sorted(sources, key=source_key)
 
 
-def identity(src: Source) -> dict[str, Any]:
+def identity(src: Source, dirs: dict[Path, Path] | None = None) -> dict[str, Any]:
     """What the cache key and the manifest record of a source: path, size and mtime; for a member the archive's
-    resolved path with the member's name, the member's size, and the archive's size and mtime."""
+    resolved path with the member's name, the member's size, and the archive's size and mtime.
+
+    ``dirs`` caches resolved folders across the calls of one listing (a prepare stats thousands of files in a few
+    folders); a file that is itself a link is always resolved whole.
+    """
     if isinstance(src, ArchiveMember):
         st = Path(src.archive).stat()
         return {
@@ -156,8 +160,15 @@ def identity(src: Source) -> dict[str, Any]:
             "mtime_ns": st.st_mtime_ns,
             "archive_size": st.st_size,
         }
-    st = Path(src).stat()
-    return {"path": str(Path(src).resolve()), "size": st.st_size, "mtime_ns": st.st_mtime_ns}
+    path = Path(src)
+    st = path.stat()
+    if dirs is None or path.is_symlink() or path.name in ("", ".", ".."):
+        resolved = path.resolve()
+    else:
+        if path.parent not in dirs:
+            dirs[path.parent] = path.parent.resolve()
+        resolved = dirs[path.parent] / path.name
+    return {"path": str(resolved), "size": st.st_size, "mtime_ns": st.st_mtime_ns}
 
 
 # ----------------------------------------------------------------------------------------------------------------

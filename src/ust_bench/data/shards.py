@@ -35,12 +35,12 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from ust_bench.data.archives import Source, identity, prefetch, sort_sources, source_key
+from ust_bench.data.archives import Source, identity, prefetch, sort_sources
 from ust_bench.data.centerlines import LANE_TABLE_PREFIX, LaneArrays, read_lane_table
 from ust_bench.data.pool import ordered_map, resolve_workers
 from ust_bench.data.schema import NUM_POINT_FIELDS, SCHEMA_VERSION, sample_schema
 from ust_bench.data.spec import AgentType, DatasetSpec
-from ust_bench.data.windows import Recording, SampleArrays, WindowParams, window_recording
+from ust_bench.data.windows import Recording, SampleArrays, WindowParams, dense_codes, window_recording
 from ust_bench.errors import SkipRecording
 
 ROW_GROUP: Final[int] = 2048  # samples per parquet row group: large enough to decode at >10M points/s
@@ -100,7 +100,8 @@ def to_table(arrays: SampleArrays, spec: DatasetSpec, first_id: int = 0) -> pa.T
 def source_identity(files: Iterable[Source]) -> list[dict[str, Any]]:
     """Path, size and mtime of each source (:func:`~ust_bench.data.archives.identity`): what the cache key and the
     manifest record."""
-    return [identity(p) for p in files]
+    dirs: dict[Path, Path] = {}
+    return [identity(p, dirs) for p in files]
 
 
 def cache_key(
@@ -123,9 +124,6 @@ def cache_key(
         | {"type_map": {str(k): int(v) for k, v in spec.type_map.items()}},
         "params": asdict(params),
         "extra": extra or {},
-        # samples are stored in sorted source order across splits (Argoverse 1 used numeric file order before):
-        # a directory prepared in the old order must not be taken for this one
-        "order": "sorted-sources",
         "splits": ident,
     }
     blob = json.dumps(payload, sort_keys=True, default=str).encode()
@@ -293,8 +291,8 @@ def _convert(work: _Work, task: tuple[Source, str]) -> _Converted:
         out.samples += len(arrays)
         out.recordings += 1
         out.rows += len(rec)
-        frames.update(np.unique(rec.step).tolist())
-        agents.update(np.unique(rec.track).tolist())
+        frames.update(dense_codes(rec.step)[0].tolist())
+        agents.update(dense_codes(rec.track)[0].tolist())
     out.frames, out.agents = len(frames), len(agents)
     return out
 
@@ -324,10 +322,10 @@ def prepare(
 ) -> tuple[Path, dict[str, Any], bool]:
     """Convert raw sources into shards, once, on every core.
 
-    Sources are read in sorted order (:func:`~ust_bench.data.archives.source_key`) across all splits, each by a
-    pool worker (read + window + lane rows), and written by this process in that order, so each split's shards hold
-    its sources' samples in sorted source order whatever the number of workers. A compressed tar is streamed once
-    (:func:`~ust_bench.data.archives.prefetch`).
+    Sources are read split by split, each split in the order its reader's split rule gives (Argoverse 1: numeric
+    sequence order), each by a pool worker (read + window + lane rows), and written by this process in that order,
+    so each split's shards hold its sources' samples in that order whatever the number of workers. A compressed tar
+    is streamed forward, holding members met out of order (:func:`~ust_bench.data.archives.prefetch`).
 
     Args:
         spec: dataset facts.
@@ -346,7 +344,7 @@ def prepare(
     Returns:
         (directory, manifest, reused): ``reused`` is True when a complete cache already existed.
     """
-    tasks = sorted(((src, split) for split, paths in splits.items() for src in paths), key=lambda t: source_key(t[0]))
+    tasks = [(src, split) for split, paths in splits.items() for src in paths]  # each split in its reader's order
     identities = dict(zip((src for src, _ in tasks), source_identity(src for src, _ in tasks), strict=True))
     key = cache_key(spec, params, splits, extra, identities=identities)
     final = cache_dir(cache_root, spec, key)

@@ -19,6 +19,7 @@ Conventions (docs/datasets.md states them for users):
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -112,7 +113,11 @@ def _type_code_lut(spec: DatasetSpec) -> np.ndarray:
 
 def _rotate(v: np.ndarray, cos: np.ndarray, sin: np.ndarray) -> np.ndarray:
     """World vectors [..., 2] into frames rotated by angles with the given cos/sin (broadcast over [...])."""
-    return np.stack([cos * v[..., 0] + sin * v[..., 1], -sin * v[..., 0] + cos * v[..., 1]], axis=-1)
+    x, y = v[..., 0], v[..., 1]
+    out = np.empty(np.broadcast_shapes(x.shape, np.shape(cos)) + (2,), dtype=np.result_type(v, cos))  # [..., 2]
+    out[..., 0] = cos * x + sin * y
+    out[..., 1] = -sin * x + cos * y
+    return out
 
 
 def _to_frame(xy: np.ndarray, origin: np.ndarray, cos: np.ndarray, sin: np.ndarray) -> np.ndarray:
@@ -170,48 +175,71 @@ def window_recording(rec: Recording, spec: DatasetSpec, params: WindowParams) ->
     min_future = spec.min_future if params.min_future is None else params.min_future
     lut = _type_code_lut(spec)
     grid = _dense_grid(rec, spec.hist_steps, spec.fut_steps)
+    agent_type = lut[np.clip(grid.track_type, 0, len(lut) - 1)]  # [N] int8 AgentType of each track
     context_ok, target_ok = _eligible_tracks(rec, spec, params, grid)
-    for a in _anchor_slots(rec, spec, params, grid).tolist():
-        tgt, fut_present = _window_targets(grid, a, target_ok, min_future)
-        if len(tgt) == 0:
-            continue
-        _cut_window(out, rec.name, grid, a, tgt, fut_present, lut, context_ok, params)
+    with np.errstate(divide="ignore", invalid="ignore"):  # velocities of same-time pairs (no reader makes them)
+        for a in _anchor_slots(rec, spec, params, grid).tolist():
+            tgt, fut_present = _window_targets(grid, a, target_ok, min_future)
+            if len(tgt) == 0:
+                continue
+            _cut_window(out, rec.name, grid, a, tgt, fut_present, agent_type, context_ok, params)
     return out
+
+
+def dense_codes(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.unique(values, return_inverse=True)`` for integer ids [R]: (sorted distinct ids [U], code of each row [R]).
+
+    Ids within a small range (every reader's track ids and steps) take a counting pass instead of a sort; the
+    result is the same.
+    """
+    if len(values) == 0:
+        return values[:0], np.zeros(0, dtype=np.int64)
+    lo, hi = int(values.min()), int(values.max())
+    span = hi - lo + 1
+    if span > 4 * len(values) + 1024:
+        uniq, inverse = np.unique(values, return_inverse=True)
+        return uniq, inverse.reshape(-1).astype(np.int64, copy=False)
+    off = values - lo  # [R]
+    seen = np.zeros(span, dtype=bool)  # [span]
+    seen[off] = True
+    code = np.cumsum(seen, dtype=np.int64) - 1  # [span] code of each id present
+    return (np.flatnonzero(seen) + lo).astype(values.dtype, copy=False), code[off]
 
 
 def _dense_grid(rec: Recording, th: int, tf: int) -> _Grid:
     """Scatter the observations onto a dense (track, step) grid; small for every windowed dataset.
 
-    NGSIM, the one long dataset, is chunked upstream.
+    The padded arrays are filled directly (``th - 1`` missing steps before, ``tf`` after, so every window slices in
+    range) and the unpadded ones are views of them. NGSIM, the one long dataset, is chunked upstream.
     """
-    tracks, track_idx = np.unique(rec.track, return_inverse=True)
+    tracks, track_idx = dense_codes(rec.track)
     s0 = int(rec.step.min())
     n_steps = int(rec.step.max()) - s0 + 1
-    slot = rec.step - s0
-    n = len(tracks)
-    present = np.zeros((n, n_steps), dtype=bool)  # [N, S]
-    present[track_idx, slot] = True
-    pos = np.zeros((n, n_steps, 2), dtype=np.float64)  # [N, S, 2]
-    pos[track_idx, slot, 0] = rec.x
-    pos[track_idx, slot, 1] = rec.y
-    tim = np.zeros((n, n_steps), dtype=np.float64)  # [N, S]
-    tim[track_idx, slot] = rec.t
+    slot = rec.step - s0 + (th - 1)  # [R] padded slot
+    n, width = len(tracks), th - 1 + n_steps + tf
+    inner = slice(th - 1, th - 1 + n_steps)
+    present_p = np.zeros((n, width), dtype=bool)  # [N, Th-1+S+Tf]
+    present_p[track_idx, slot] = True
+    pos_p = np.zeros((n, width, 2), dtype=np.float64)  # [N, Th-1+S+Tf, 2]
+    pos_p[track_idx, slot, 0] = rec.x
+    pos_p[track_idx, slot, 1] = rec.y
+    tim_p = np.zeros((n, width), dtype=np.float64)  # [N, Th-1+S+Tf]
+    tim_p[track_idx, slot] = rec.t
     track_type = np.zeros(n, dtype=np.int16)  # [N] a track's raw type is its most recent one
     track_type[track_idx] = rec.raw_type
-    # Pad the grid so every window slices in range: th-1 missing steps before, tf after.
     return _Grid(
         th=th,
         tf=tf,
         tracks=tracks,
         s0=s0,
         n_steps=n_steps,
-        present=present,
-        pos=pos,
-        tim=tim,
+        present=present_p[:, inner],  # [N, S]
+        pos=pos_p[:, inner],  # [N, S, 2]
+        tim=tim_p[:, inner],  # [N, S]
         track_type=track_type,
-        present_p=np.pad(present, ((0, 0), (th - 1, tf))),  # [N, Th-1+S+Tf]
-        pos_p=np.pad(pos, ((0, 0), (th - 1, tf), (0, 0))),  # [N, Th-1+S+Tf, 2]
-        tim_p=np.pad(tim, ((0, 0), (th - 1, tf))),  # [N, Th-1+S+Tf]
+        present_p=present_p,
+        pos_p=pos_p,
+        tim_p=tim_p,
     )
 
 
@@ -222,12 +250,22 @@ def _eligible_tracks(
     if params.context_types is None:
         context_ok = np.ones(len(grid.tracks), dtype=bool)
     else:
-        context_ok = np.isin(grid.track_type, np.asarray(params.context_types))
+        context_ok = _member(grid.track_type, params.context_types)
     if rec.targets is None:
-        target_ok = np.isin(grid.track_type, np.asarray(sorted(spec.target_types)))
+        target_ok = _member(grid.track_type, spec.target_types)
+    elif len(rec.targets) == 1:
+        target_ok = grid.tracks == rec.targets[0]
     else:
         target_ok = np.isin(grid.tracks, rec.targets)
     return context_ok, target_ok
+
+
+def _member(codes: np.ndarray, allowed: Iterable[int]) -> np.ndarray:
+    """[N] bool: ``np.isin(codes, allowed)`` for small non-negative type codes, by a lookup table."""
+    allowed = [int(a) for a in allowed if int(a) >= 0]
+    lut = np.zeros(max([*allowed, int(codes.max(initial=0))]) + 1, dtype=bool)
+    lut[allowed] = True
+    return lut[codes] if codes.min(initial=0) >= 0 else np.isin(codes, allowed)
 
 
 def _anchor_slots(rec: Recording, spec: DatasetSpec, params: WindowParams, grid: _Grid) -> np.ndarray:
@@ -265,11 +303,12 @@ def _cut_window(
     a: int,
     tgt: np.ndarray,
     fut_present: np.ndarray,
-    lut: np.ndarray,
+    agent_type: np.ndarray,
     context_ok: np.ndarray,
     params: WindowParams,
 ) -> None:
-    """Append the samples of the window ending at anchor slot ``a``, one per target in ``tgt``."""
+    """Append the samples of the window ending at anchor slot ``a``, one per target in ``tgt``; ``agent_type`` [N]
+    gives each track's AgentType code."""
     th, tf = grid.th, grid.tf
     k = len(tgt)
     h = slice(a, a + th)  # history slots in padded coordinates (original a-th+1 .. a)
@@ -290,7 +329,7 @@ def _cut_window(
     pts[:, 0:2] = _to_frame(hpos[ni, ti], origin[si], cos[si], sin[si])
     pts[:, 2:4] = _rotate(vel[ni, ti], cos[si], sin[si])
     pts[:, 4] = ht[ni, ti] - t_now[si]
-    pts[:, 5] = lut[np.clip(track_type[ni], 0, len(lut) - 1)]
+    pts[:, 5] = agent_type[ni]
     pts[:, 6] = ni == tgt[si]
     pts[:, 7] = has_vel[ni, ti]
     counts = np.bincount(si, minlength=k)
@@ -305,7 +344,7 @@ def _cut_window(
     out.track_id.append(grid.tracks[tgt].astype(np.int64))
     out.frame.append(np.full(k, a + grid.s0, dtype=np.int64))
     out.raw_type.append(track_type[tgt].astype(np.int16))
-    out.agent_type.append(lut[np.clip(track_type[tgt], 0, len(lut) - 1)].astype(np.int8))
+    out.agent_type.append(agent_type[tgt])
     out.origin.append(origin)
     out.heading.append(heading.astype(np.float32))
     out.t0.append(t_now)
@@ -328,11 +367,10 @@ def _history_velocity(hpos: np.ndarray, ht: np.ndarray, hp: np.ndarray) -> tuple
     Returns:
         (vel [N, Th, 2] m/s, has_vel [N, Th] bool).
     """
-    dpos = np.diff(hpos, axis=1)  # [N, Th-1, 2]
-    dtt = np.diff(ht, axis=1)  # [N, Th-1]
     pair = hp[:, 1:] & hp[:, :-1]  # [N, Th-1]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        vel_pair = np.where(pair[..., None], dpos / np.where(pair, dtt, 1.0)[..., None], 0.0)  # [N, Th-1, 2]
+    dtt = np.where(pair, ht[:, 1:] - ht[:, :-1], 1.0)  # [N, Th-1] s (1 where no pair)
+    vel_pair = (hpos[:, 1:] - hpos[:, :-1]) / dtt[..., None]  # [N, Th-1, 2]
+    vel_pair[~pair] = 0.0
     vel = np.zeros_like(hpos)  # [N, Th, 2]
     has_vel = np.zeros(hp.shape, dtype=bool)  # [N, Th]
     vel[:, 1:] = vel_pair

@@ -129,6 +129,21 @@ def _codes(col: pa.ChunkedArray) -> tuple[np.ndarray, list[str]]:
     return codes, values
 
 
+def timestamp_ranks(ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.unique(ts, return_inverse=True)``: (sorted distinct timestamps [U], int64 rank of each row [R]).
+
+    Sequence files list their rows in time order, which takes one linear pass instead of a sort; any other order
+    sorts. The result is the same either way.
+    """
+    if len(ts) and bool((ts[1:] >= ts[:-1]).all()):
+        new = np.empty(len(ts), dtype=bool)  # [R] the row starts a new timestamp
+        new[0] = True
+        np.not_equal(ts[1:], ts[:-1], out=new[1:])
+        return ts[new], np.cumsum(new, dtype=np.int64) - 1
+    uniq, rank = np.unique(ts, return_inverse=True)
+    return uniq, rank.reshape(-1).astype(np.int64)
+
+
 def _locate_csv_error(path: Source, data: bytes, message: str) -> InputError:
     """Slow path after pyarrow rejected a file: find the first bad line/field with the csv module."""
     with io.StringIO(data.decode("utf-8", errors="replace"), newline="") as fh:
@@ -188,9 +203,10 @@ def read_av1_csv(path: str | Path | ArchiveMember, spec: DatasetSpec = ARGOVERSE
         if missing:
             raise InputError(path, 1, missing[0], f"missing column; header is {','.join(header)}") from None
         raise _locate_csv_error(path, data, str(exc)) from None
-    missing = [c for c in AV1_COLUMNS if c not in table.column_names]
+    names = table.column_names
+    missing = [c for c in AV1_COLUMNS if c not in names]
     if missing:
-        raise InputError(path, 1, missing[0], f"missing column; header is {','.join(table.column_names)}")
+        raise InputError(path, 1, missing[0], f"missing column; header is {','.join(names)}")
     n = table.num_rows
     if n == 0:
         raise InputError(path, None, None, "no data rows")
@@ -218,8 +234,7 @@ def read_av1_csv(path: str | Path | ArchiveMember, spec: DatasetSpec = ARGOVERSE
         r = int(np.argmax(city_codes != city_codes[0]))
         raise InputError(path, r + line0, "CITY_NAME", f"several cities in one sequence: {cities}")
 
-    uniq, step = np.unique(ts, return_inverse=True)  # step = rank of the row's timestamp
-    step = step.astype(np.int64)
+    uniq, step = timestamp_ranks(ts)  # step = rank of the row's timestamp
     track = track.astype(np.int64)
     dup = first_duplicate(step * len(track_ids) + track)
     if dup is not None:
@@ -232,11 +247,10 @@ def read_av1_csv(path: str | Path | ArchiveMember, spec: DatasetSpec = ARGOVERSE
     is_agent = role == agent_code
     if not is_agent.any():
         raise SkipRecording("no AGENT track", path)
-    agent_tracks = np.unique(track[is_agent])
-    if len(agent_tracks) > 1:
-        r = int(np.flatnonzero(is_agent & (track != track[np.argmax(is_agent)]))[0])
+    agent = int(track[np.argmax(is_agent)])  # the first AGENT row's track
+    if (track[is_agent] != agent).any():
+        r = int(np.flatnonzero(is_agent & (track != agent))[0])
         raise InputError(path, r + line0, "OBJECT_TYPE", "rows of several tracks are labelled AGENT")
-    agent = int(agent_tracks[0])
     th = spec.hist_steps
     observed = int(np.count_nonzero((track == agent) & (step < th)))
     if observed < th:
