@@ -60,8 +60,10 @@ def test_score_loads_no_heavy_module(apollo_eval: Path) -> None:
     assert got["heavy"] == []
 
 
-@pytest.mark.parametrize("command", ["train", "eval", "predict", "plot", "prepare", "demo"])
+@pytest.mark.parametrize(
+    "command", ["train", "eval", "predict", "plot", "plot scene", "plot refinement", "ablate", "prepare", "demo"]
+)
 def test_every_command_has_help_without_heavy_imports(command: str) -> None:
-    got = run_cli(command, "--help")
+    got = run_cli(*command.split(), "--help")
     assert got["code"] == 0 and "Usage" in got["out"]
     assert got["heavy"] == []

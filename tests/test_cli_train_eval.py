@@ -445,7 +445,7 @@ def test_argoverse_centerline_train_predict_score_and_plot(tmp_path: Path) -> No
     )
     assert scored["count"] == 30 and np.isfinite(scored["min_ade"])
     png = tmp_path / "fig.png"
-    ok(invoke("plot", "argoverse", "--checkpoint", ckpt, "--raw", csv_dir, "--map-dir", map_dir, "--sequence", "2",
+    ok(invoke("plot", "scene", "argoverse", "--checkpoint", ckpt, "--raw", csv_dir, "--map-dir", map_dir, "--sequence", "2",
               "--out", png))  # fmt: skip
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
 
@@ -466,7 +466,7 @@ def test_ngsim_predict_refused_and_plot_picks_a_vehicle(data: dict[str, Path], t
     meta = dm.prediction_dataset(data["ngsim"]).meta
     track, frame = meta["track_id"][7].as_py(), meta["frame"][7].as_py()
     png = tmp_path / "fig.png"
-    args = ["plot", "ngsim", "--checkpoint", ckpt, "--raw", data["ngsim"], "--sequence", "us101-0750-0805"]
+    args = ["plot", "scene", "ngsim", "--checkpoint", ckpt, "--raw", data["ngsim"], "--sequence", "us101-0750-0805"]
     ok(invoke(*args, "--track", track, "--frame", frame, "--out", png))
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     missing = invoke(*args, "--track", track, "--frame", -1, "--out", tmp_path / "no.png")

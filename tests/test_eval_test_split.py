@@ -74,7 +74,7 @@ def test_a_recorded_context_range_of_zero_is_honoured(tmp_path: Path) -> None:
     )  # fmt: skip
     model, name, info, eval_dm = runner.predictor_with_data("apolloscape", result.best, None, [raw], None)
     assert info["hparams"]["context_range"] == 0.0
-    assert eval_dm.params.context_range == 0.0 and name == "UST-0"
+    assert eval_dm.params.context_range == 0.0 and name == "UST without context"
     eval_dm.prepare_data()
     eval_dm.setup()
     batch = eval_dm.dataset("val").__getitems__(list(range(16)))

@@ -19,6 +19,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from ust_bench import paths, registry
+from ust_bench.bench.ablate import ABLATIONS
 from ust_bench.datasets import DATASETS
 from ust_bench.errors import InputError
 
@@ -33,6 +34,7 @@ NetworkName = enum.Enum("NetworkName", {k: k for k in registry.NETWORKS}, type=s
 BaselineName = enum.Enum("BaselineName", {k: k for k, (_, t) in registry.BASELINES.items() if not t}, type=str)
 MetricName = enum.Enum("MetricName", {k: k for k in registry.METRICS}, type=str)
 ExportFormat = enum.Enum("ExportFormat", {k: k for k in registry.EXPORT_FORMATS}, type=str)
+AblationName = enum.Enum("AblationName", {k: k for k in ABLATIONS}, type=str)
 #: Datasets whose leaderboard has an official file scorer (``score``).
 ScoreFormat = enum.Enum(
     "ScoreFormat", {k: k for k, e in DATASETS.items() if e.leaderboard and e.leaderboard.score}, type=str
@@ -235,6 +237,11 @@ def train_cmd(
         str | None, typer.Option(help=f"{_FOLD_DATASETS}: the fold to train (its test scene held out), or all-folds")
     ] = None,
     num_modes: Annotated[int | None, typer.Option(help="K of a stochastic decoder (default: the dataset's)")] = None,
+    features: Annotated[str, typer.Option(help="point features: xy,t,v,type,id or a subset with xy")] = (
+        "xy,t,v,type,id"
+    ),
+    iterations: Annotated[int, typer.Option(help="embed-and-pool stages (paper: 2, one refinement)")] = 2,
+    dec_state: Annotated[bool, typer.Option(help="feed the target's last state (position, velocity) to it")] = True,
 ) -> None:
     """Train UST (or the LSTM baseline) and print the checkpoint path.
 
@@ -242,7 +249,7 @@ def train_cmd(
     resumed), then scores each fold's best-on-validation checkpoint once on its test scene and prints the folds'
     table with their mean.
     """
-    from ust_bench.bench.runner import ALL_FOLDS, class_weights, make_datamodule, train
+    from ust_bench.bench.runner import ALL_FOLDS, make_datamodule, model_options, train
     from ust_bench.models.decoders import DECODERS
 
     if (raw is None) == (data is None):
@@ -277,20 +284,22 @@ def train_cmd(
             )
             decoder_name = "variety"
         run_dir = out or paths.runs_root() / f"{dataset.value}-{network.value}-{decoder_name}-s{seed}" / (fold or "")
-        model_kw = {
-            "network": network.value,
-            "decoder": decoder_name,
-            "lr": lr,
-            "target_branch": target_branch,
-            "context_dropout": context_dropout,
-            "dec_output": dec_output,
-            "type_weights": class_weights(type_weights, dm.manifest),
-            "schedule": schedule,
-            "context_range": dm.context_option(),
-            "align_heading": dm.entry.store.align_heading(dm.params),
-            "num_modes": num_modes or dm.spec.num_modes,
-            "fold": fold or "",
-        }
+        model_kw = model_options(
+            dm,
+            network=network.value,
+            decoder=decoder_name,
+            lr=lr,
+            target_branch=target_branch,
+            context_dropout=context_dropout,
+            dec_output=dec_output,
+            dec_state=dec_state,
+            features=features,
+            iterations=iterations,
+            type_weights=type_weights,
+            schedule=schedule,
+            num_modes=num_modes,
+            fold=fold,
+        )
         dev: int | str = int(devices) if devices.isdigit() else devices
         result = train(
             dm,
@@ -356,7 +365,7 @@ def _eval_folds(
     """``eval`` on a dataset with folds: ``--split <fold>`` (its test scene), ``--split all-folds`` (every fold and
     the mean, Social-GAN's AVG), or ``--fold F --split train|val|test``. A checkpoint is only scored on the fold it
     was trained on; for all folds, ``--checkpoint`` is the folds' run directory (``<dir>/<fold>/checkpoints``)."""
-    from ust_bench.bench.records import append_record, make_record, shape_metrics
+    from ust_bench.bench.records import append_record, data_label, make_record, shape_metrics, short_label
     from ust_bench.bench.runner import evaluate, fold_checkpoint, fold_mean, fold_runs, predictor_with_data, split_label
 
     spec = DATASETS[dataset.value].spec
@@ -385,7 +394,7 @@ def _eval_folds(
                 raise ValueError(f"fold {dm.fold}: no {s} samples (are its scene files among --raw?)")
             label = split_label(dm.fold, s)
             if record:
-                data_id, short = _data_label(raw, data), _short_label(raw, data)
+                data_id, short = data_label(raw, data), short_label(raw, data)
                 append_record(make_record(dataset.value, name, label, data_id, short, values, count, info))
             rows.append((label, name, values, count))
     except USER_ERRORS as e:
@@ -423,19 +432,6 @@ def _score_test_input(
     return values, count, "test"
 
 
-def _data_label(raw: list[Path] | None, data: Path | None) -> str:
-    if raw:
-        return ", ".join(str(p) for p in raw)
-    return str(data)
-
-
-def _short_label(raw: list[Path] | None, data: Path | None) -> str:
-    if raw:
-        p = raw[0]
-        return (p.parent.name + "/" + p.name) if len(raw) == 1 else f"{len(raw)} files"
-    return data.name if data else "?"
-
-
 @app.command("eval")
 def eval_cmd(
     dataset: Annotated[DatasetName, typer.Argument()],
@@ -464,7 +460,7 @@ def eval_cmd(
     With ``--gt`` the ``--raw`` files are the test input: the model predicts them, the submission is written (under
     ``results/submissions/``) and scored by the dataset's official file scorer, and the record's split is ``test``.
     """
-    from ust_bench.bench.records import append_record, make_record, shape_metrics
+    from ust_bench.bench.records import append_record, data_label, make_record, shape_metrics, short_label
     from ust_bench.bench.runner import evaluate, predictor_with_data
 
     if (checkpoint is None) == (baseline is None):
@@ -498,7 +494,7 @@ def eval_cmd(
     except USER_ERRORS as e:
         fail(_message(e))
     if record:
-        data_id, label = _data_label(raw, data), _short_label(raw, data)
+        data_id, label = data_label(raw, data), short_label(raw, data)
         append_record(make_record(dataset.value, name, split, data_id, label, values, count, info))
     if as_json:
         print(dumps(shape_metrics(values, spec) | {"count": count}))
@@ -587,7 +583,11 @@ def score_cmd(
     stdout.print(board.render_scores(scores, options))
 
 
-@app.command("plot")
+plot_app = typer.Typer(no_args_is_help=True, help="Figures: a scene, the refinement curve (Fig. 6).")
+app.add_typer(plot_app, name="plot")
+
+
+@plot_app.command("scene")
 def plot_cmd(
     dataset: Annotated[DatasetName, typer.Argument()],
     checkpoint: Annotated[Path, typer.Option(help="a trained checkpoint")],
@@ -615,6 +615,94 @@ def plot_cmd(
     stdout.print(str(path))
 
 
+@plot_app.command("refinement")
+def plot_refinement_cmd(
+    dataset: Annotated[DatasetName, typer.Argument()],
+    out_file: Annotated[Path, typer.Option("--out", help="PNG to write")] = Path("refinement.png"),
+) -> None:
+    """Fig. 6: top-1 ADE/FDE against the refinement iterations, mean over seeds with a ±1 std band (from the
+    records of ``ablate --what iterations``)."""
+    from ust_bench.bench.ablate import plot_refinement
+    from ust_bench.bench.records import read_records
+
+    try:
+        path = plot_refinement(read_records(dataset.value), out_file, dataset.value)
+    except USER_ERRORS as e:
+        fail(_message(e))
+    stdout.print(str(path))
+
+
+@app.command("ablate")
+def ablate_cmd(
+    dataset: Annotated[DatasetName, typer.Argument()],
+    what: Annotated[AblationName, typer.Option(help="features (Table IV) | iterations (Fig. 6) | context")],
+    raw: RawOpt = None,
+    data: DataOpt = None,
+    seeds: Annotated[str, typer.Option(help="comma-separated seeds, one run each per variant")] = "0,1,2",
+    epochs: Annotated[int | None, typer.Option(help="epochs (default: the dataset's recipe)")] = None,
+    out: Annotated[Path | None, typer.Option("--out", help="ablation root (default: runs/<dataset>-ablate)")] = None,
+    limit_train_batches: Annotated[int | None, typer.Option(help="batches per epoch (quick runs)")] = None,
+) -> None:
+    """Train and score every variant of an ablation with every seed on the validation split; resumable (a run with
+    a record is kept, an interrupted one resumed). Prints the table; ``table`` shows it too."""
+    from ust_bench.bench.ablate import ablation_table, parse_seeds, run_ablation
+
+    if (raw is None) == (data is None):
+        fail("give exactly one of --raw or --data")
+    root = out or paths.runs_root() / f"{dataset.value}-ablate"
+    try:
+        records = run_ablation(
+            dataset.value,
+            what.value,
+            raw=raw[0] if raw and len(raw) == 1 else raw,
+            data=data,
+            out=root,
+            seeds=parse_seeds(seeds),
+            epochs=epochs,
+            limit_train_batches=limit_train_batches,
+            report=lambda line: console.print(escape(line)),
+        )
+    except USER_ERRORS as e:
+        fail(_message(e))
+    table = ablation_table(dataset.value, what.value, records)
+    if table is not None:
+        stdout.print(table)
+
+
+@app.command("reproduce")
+def reproduce_cmd(
+    quick: Annotated[bool, typer.Option(help="one seed, 2 short epochs: minutes, to see every step run")] = False,
+    out: Annotated[Path | None, typer.Option("--out", help="where runs, records and results.md go")] = None,
+    dataset: Annotated[list[DatasetName] | None, typer.Option("--dataset", help="only these (repeatable)")] = None,
+    seeds: Annotated[str | None, typer.Option(help="comma-separated seeds (default: 0,1,2; quick: 0)")] = None,
+    epochs: Annotated[int | None, typer.Option(help="epochs (default: each dataset's recipe; quick: 2)")] = None,
+) -> None:
+    """Run everything the paper reports that the real data here allows, in order and resumable: baselines, the
+    context control and the other trained rows with seeds, Table IV and Fig. 6, test-set rows; writes
+    ``OUT/results.md`` and its figures."""
+    import dataclasses
+
+    from ust_bench.bench.ablate import parse_seeds
+    from ust_bench.bench.reproduce import FULL, QUICK, reproduce
+
+    budget = QUICK if quick else FULL
+    try:
+        if seeds is not None:
+            budget = dataclasses.replace(budget, seeds=tuple(parse_seeds(seeds)))
+        if epochs is not None:
+            budget = dataclasses.replace(budget, epochs=epochs)
+        root = out or paths.runs_root() / ("reproduce-quick" if quick else "reproduce")
+        path = reproduce(
+            root,
+            budget=budget,
+            datasets=[d.value for d in dataset] if dataset else None,
+            report=lambda line: console.print(escape(line)),
+        )
+    except USER_ERRORS as e:
+        fail(_message(e))
+    stdout.print(str(path))
+
+
 @app.command("table")
 def table_cmd(
     dataset: Annotated[DatasetName | None, typer.Argument(help="one dataset (default: every table with data)")] = None,
@@ -622,6 +710,7 @@ def table_cmd(
     as_csv: Annotated[bool, typer.Option("--csv", help="print CSV instead of a rich table")] = False,
 ) -> None:
     """Render the paper's tables: published rows beside our measured ones (from results/)."""
+    from ust_bench.bench.ablate import ablation_table
     from ust_bench.bench.records import read_records
     from ust_bench.bench.tables import to_csv, to_markdown
 
@@ -647,6 +736,10 @@ def table_cmd(
         if dataset is None and not records:
             continue
         show(tables[name](records))
+        for what in ABLATIONS:
+            extra = ablation_table(name, what, records)
+            if extra is not None:
+                show(extra)
         shown += 1
     if not shown:
         stdout.print(f"no results yet under {paths.results_root()}; run `ust-bench eval` first. Published tables:")

@@ -53,6 +53,38 @@ def read_records(dataset: str, root: Path | None = None) -> list[dict[str, Any]]
     return out
 
 
+def data_label(raw: list[Path] | Path | None, data: Path | None) -> str:
+    """A record's full data identity: the raw paths, or the prepared directory."""
+    if isinstance(raw, Path):
+        raw = [raw]
+    if raw:
+        return ", ".join(str(p) for p in raw)
+    return str(data)
+
+
+def short_label(raw: list[Path] | Path | None, data: Path | None) -> str:
+    """The short form of :func:`data_label` that tables show."""
+    if isinstance(raw, Path):
+        raw = [raw]
+    if raw:
+        p = raw[0]
+        return (p.parent.name + "/" + p.name) if len(raw) == 1 else f"{len(raw)} files"
+    return data.name if data else "?"
+
+
+def cpu_model() -> str:
+    """The CPU's model name (what ``lscpu | grep 'Model name'`` prints): every absolute figure names its machine."""
+    import platform
+
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
 def make_record(
     dataset: str,
     model: str,

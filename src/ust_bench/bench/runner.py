@@ -8,7 +8,7 @@ import time
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import lightning as L
 import torch
@@ -62,6 +62,44 @@ def make_datamodule(
         fold=fold,
         workers=workers,
     )
+
+
+def model_options(
+    dm: PointSetDataModule,
+    *,
+    network: str = "ust",
+    decoder: str = "lstm",
+    lr: float = 3e-4,
+    target_branch: bool = True,
+    context_dropout: float = 0.0,
+    dec_output: str = "residual",
+    dec_state: bool = True,
+    features: str = "xy,t,v,type,id",
+    iterations: int = 2,
+    type_weights: str = "none",
+    schedule: str = "constant",
+    num_modes: int | None = None,
+    fold: str | None = None,
+) -> dict[str, Any]:
+    """The Forecaster hyper-parameters of a training run on ``dm`` (``train``'s options; ``ablate`` and
+    ``reproduce`` override some): the windowing it was prepared with is recorded beside them."""
+    return {
+        "network": network,
+        "decoder": decoder,
+        "lr": lr,
+        "target_branch": target_branch,
+        "context_dropout": context_dropout,
+        "dec_output": dec_output,
+        "dec_state": dec_state,
+        "features": features,
+        "iterations": iterations,
+        "type_weights": class_weights(type_weights, dm.manifest),
+        "schedule": schedule,
+        "context_range": dm.context_option(),
+        "align_heading": dm.entry.store.align_heading(dm.params),
+        "num_modes": num_modes or dm.spec.num_modes,
+        "fold": fold or "",
+    }
 
 
 def class_weights(value: str, manifest: dict[str, Any]) -> str:
@@ -249,6 +287,42 @@ def display_name(key: str) -> str:
     return DISPLAY_NAMES.get(key, key.upper())
 
 
+#: The context control's name: UST fed only the target's own points (``--context-range 0``).
+NO_CONTEXT: Final[str] = "without context"
+
+
+def checkpoint_name(hp: dict[str, Any]) -> str:
+    """The table row of a checkpoint: its network, and every setting that makes it a variant.
+
+    ``UST``, ``UST-variety``, ``UST-displacement`` (an output other than the residual), ``UST without
+    context`` (context range 0), ``UST-180`` (another range), ``UST [xy,t]`` (other input features), ``UST (3
+    iterations)``, ``UST no-state`` (no last-state input); a trained baseline is just its name (``LSTM``).
+    """
+    from ust_bench.models.encoder import DEFAULT_FEATURES, parse_features
+
+    name = display_name(hp["network"])
+    if hp["network"] != "ust":  # a trained baseline: no decoder, no point set
+        return name
+    if hp["decoder"] != "lstm":
+        name += f"-{hp['decoder']}"
+    entry = DATASETS.get(hp.get("dataset"))
+    if hp.get("dec_output", "residual") != "residual":
+        name += f"-{hp['dec_output']}"  # e.g. UST-displacement: a variant gets its own table row
+    context = hp.get("context_range")
+    if context == 0:
+        name += f" {NO_CONTEXT}"
+    elif entry is not None and context is not None and context != entry.store.default_context(entry.spec):
+        name += f"-{context:g}"  # e.g. the paper's UST-180 on NGSIM
+    features = ",".join(parse_features(hp.get("features", DEFAULT_FEATURES)))
+    if features != DEFAULT_FEATURES:
+        name += f" [{features}]"
+    if int(hp.get("iterations", 2)) != 2:
+        name += f" ({hp['iterations']} iterations)"
+    if not hp.get("dec_state", True):
+        name += " no-state"
+    return name
+
+
 def load_predictor(
     checkpoint: Path | None, baseline: str | None, hist_steps: int, fut_steps: int
 ) -> tuple[torch.nn.Module, str, dict[str, Any]]:
@@ -256,17 +330,13 @@ def load_predictor(
     if checkpoint is not None:
         model = Forecaster.load_from_checkpoint(str(checkpoint), map_location="cpu")
         hp = dict(model.hparams)
-        name = display_name(hp["network"])
-        if hp["network"] == "ust" and hp["decoder"] != "lstm":
-            name += f"-{hp['decoder']}"
-        if hp.get("dec_output", "residual") != "residual":
-            name += f"-{hp['dec_output']}"  # e.g. UST-displacement: a variant gets its own table row
-        dataset, context = hp.get("dataset"), hp.get("context_range")
-        entry = DATASETS.get(dataset)
-        if entry is not None and context is not None and context != entry.store.default_context(entry.spec):
-            name += f"-{context:g}"  # e.g. the paper's UST-180 on NGSIM
+        name = checkpoint_name(hp)
         model.eval()
-        return model.net, name, {"checkpoint": str(checkpoint), "hparams": hp}
+        info: dict[str, Any] = {"checkpoint": str(checkpoint), "hparams": hp}
+        run = Path(checkpoint).parent.parent / "run.json"  # train's record of the run: its seed
+        if run.is_file():
+            info["seed"] = json.loads(run.read_text()).get("seed")
+        return model.net, name, info
     if baseline is None:
         raise ValueError("give a checkpoint or a baseline")
     if baseline not in BASELINES:

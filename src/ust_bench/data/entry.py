@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import importlib
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
@@ -195,6 +195,25 @@ class Leaderboard:
 
 
 @dataclass(frozen=True)
+class Reproduction:
+    """What ``ust-bench reproduce`` runs on a dataset whose public release is found under the data root.
+
+    Attributes:
+        train: the training data as released, relative to the data root (a folder or an archive).
+        test_input: the official test input, when its ground truth is available too.
+        test_gt: the official test ground truth (scored with the leaderboard's file scorer).
+        baselines: the parameter-free baselines scored.
+        groups: the ablation groups trained (``bench/ablate.py``: ``context``, ``models``, ``features``, ...).
+    """
+
+    train: str
+    test_input: str | None = None
+    test_gt: str | None = None
+    baselines: tuple[str, ...] = ("cv",)
+    groups: tuple[str, ...] = ("context", "models")
+
+
+@dataclass(frozen=True)
 class DatasetEntry:
     """One dataset: its facts and the parts the generic pipeline drives.
 
@@ -205,6 +224,11 @@ class DatasetEntry:
         leaderboard: its official evaluation, or None.
         maps: its lane maps, or None.
         display: a one-line description (``--help`` and docs).
+        recipe: the training recipe chosen for this dataset on its validation split (``epochs`` and
+            :func:`~ust_bench.bench.runner.model_options` keys) that ``ablate`` and ``reproduce`` train with;
+            docs/results.md says how each was chosen.
+        published_ablations: the paper's ablation values on this dataset, ``{what: {variant: {metric: value}}}``.
+        reproduction: what ``reproduce`` runs on the real release, or None.
     """
 
     spec: DatasetSpec
@@ -213,6 +237,9 @@ class DatasetEntry:
     leaderboard: Leaderboard | None = None
     maps: Maps | None = None
     display: str = field(default="")
+    recipe: Mapping[str, Any] = field(default_factory=dict)
+    published_ablations: Mapping[str, Mapping[str, Mapping[str, float]]] = field(default_factory=dict)
+    reproduction: Reproduction | None = None
 
     @property
     def name(self) -> str:

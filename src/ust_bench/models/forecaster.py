@@ -96,6 +96,7 @@ class Forecaster(L.LightningModule):
         hidden: int = 128,
         dec_dropout: float = 0.0,
         dec_output: str = "residual",
+        dec_state: bool = True,
         num_modes: int = 6,
         noise_dim: int = 16,
         noise_scale: float = 1.0,
@@ -114,7 +115,12 @@ class Forecaster(L.LightningModule):
         super().__init__()
         self.save_hyperparameters()
         if network == "ust":
-            dec_kw: dict[str, Any] = {"hidden": hidden, "dropout": dec_dropout, "output": dec_output}
+            dec_kw: dict[str, Any] = {
+                "hidden": hidden,
+                "dropout": dec_dropout,
+                "output": dec_output,
+                "use_state": dec_state,
+            }
             if decoder in DECODERS and DECODERS[decoder].stochastic:
                 dec_kw |= {"num_modes": num_modes, "noise_dim": noise_dim, "noise_scale": noise_scale}
             self.net = build_ust(

@@ -54,6 +54,36 @@ def build_ust(
     encoder_kw: dict[str, Any] | None = None,
     decoder_kw: dict[str, Any] | None = None,
 ) -> UST:
-    """A UST from registry names and flat keyword arguments (what the LightningModule stores)."""
+    """A UST from registry names and flat keyword arguments (what the LightningModule stores).
+
+    Raises:
+        ValueError: the points lack time or velocity but the decoder would bring it back (see
+            :func:`check_clean_inputs`).
+    """
     encoder = USTEncoder(**(encoder_kw or {}))
+    check_clean_inputs(encoder.features, decoder_kw or {})
     return UST(encoder, build_decoder(decoder, encoder.out_dim, hist_steps, fut_steps, **(decoder_kw or {})))
+
+
+def check_clean_inputs(features: tuple[str, ...], decoder_kw: dict[str, Any]) -> None:
+    """Keep the input ablation clean (paper Table IV): without ``t`` or ``v`` in the points, no other input may
+    bring velocity back. The decoder's last-state input holds the last two-point velocity (a time derivative) and
+    the ``residual`` output adds corrections to it, so both are refused unless the points carry time and velocity.
+
+    Raises:
+        ValueError: naming the feature that is missing and the decoder input that would reintroduce it.
+    """
+    missing = [g for g in ("t", "v") if g not in features]
+    if not missing:
+        return
+    leaks = []
+    if decoder_kw.get("use_state", True):
+        leaks.append("the decoder's last-state input (dec_state)")
+    if decoder_kw.get("output", "displacement") == "residual":
+        leaks.append("the residual output's constant-velocity base (dec_output='residual')")
+    if leaks:
+        raise ValueError(
+            f"features {','.join(features)!r} lack {' and '.join(missing)}, but {' and '.join(leaks)} would bring "
+            "velocity back: use dec_state=False and dec_output='displacement' (train --no-dec-state "
+            "--dec-output displacement)"
+        )

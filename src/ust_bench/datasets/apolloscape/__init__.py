@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from ust_bench.data.entry import DatasetEntry, Lazy, Leaderboard, Reader
+from ust_bench.data.entry import DatasetEntry, Lazy, Leaderboard, Reader, Reproduction
 from ust_bench.data.store import POINT_SETS
 from ust_bench.datasets.apolloscape.spec import APOLLOSCAPE
 
@@ -34,4 +34,14 @@ ENTRY = DatasetEntry(
         render_scores=Lazy(_BOARD, "render_scores"),
     ),
     display="ApolloScape trajectory: 2 Hz, 3 s observed, 3 s predicted, typed agents (Table I)",
+    # chosen on the validation files (docs/results.md): 20 epochs with a cosine schedule reach the paper's 50
+    # constant-rate epochs' validation score; the residual output (the train default) is kept
+    recipe={"epochs": 20, "schedule": "cosine", "dec_output": "residual"},
+    reproduction=Reproduction(
+        train="apolloscape/prediction_train",
+        test_input="apolloscape/prediction_test/prediction_test.txt",
+        test_gt="apolloscape/official_test_eval_data/prediction_gt.txt",
+        baselines=("cv",),
+        groups=("context", "models"),
+    ),
 )

@@ -12,7 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from ust_bench.data.entry import DatasetEntry, Lazy, Leaderboard, Maps, Reader
+from ust_bench.data.entry import DatasetEntry, Lazy, Leaderboard, Maps, Reader, Reproduction
 from ust_bench.data.store import POINT_SETS
 from ust_bench.datasets.argoverse.spec import ARGOVERSE1, ARGOVERSE2
 
@@ -54,6 +54,23 @@ ENTRY = DatasetEntry(
     leaderboard=_LEADERBOARD,
     maps=Maps(needs_dir=True, map_path=_av1_map_path, hook=_HOOK),
     display="Argoverse 1 forecasting: 10 Hz, 2 s observed, 3 s predicted, the AGENT track (Table II)",
+    # chosen on the validation split of the real sequences (docs/results.md): the residual output adds corrections
+    # to the last two-point velocity, which inherits AV1's timestamp jitter, and loses to the displacement output
+    recipe={"epochs": 20, "schedule": "cosine", "dec_output": "displacement"},
+    # paper Table IV (input features; top-1 on the Argoverse validation set, 3 s); Fig. 6 gives no numbers
+    published_ablations={
+        "features": {
+            "position": {"ade": 3.46, "fde": 7.60},
+            "position+time": {"ade": 2.71, "fde": 6.01},
+            "position+time+velocity": {"ade": 2.68, "fde": 5.97},
+        }
+    },
+    # the 2,927 real sequences of forecasting_3k.tar.gz (docs/datasets.md): no test split, no maps
+    reproduction=Reproduction(
+        train="argoverse1/forecasting_3k.tar.gz",
+        baselines=("cv_mean", "cv"),
+        groups=("context", "models", "features", "iterations"),
+    ),
 )
 
 ENTRY_AV2 = DatasetEntry(

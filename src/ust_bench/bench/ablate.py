@@ -1,0 +1,363 @@
+"""Ablations with seeds: the paper's Table IV (input features) and Fig. 6 (refinement iterations), the context
+control (UST against the same network fed only the target's own points), and the other trained rows of the paper
+tables (``models``: the LSTM baseline and the variety decoder) under the same recipe and seeds.
+
+Every variant is trained with the dataset's recipe (:attr:`~ust_bench.data.entry.DatasetEntry.recipe`), one run per
+seed under ``<out>/<what>/<variant>/s<seed>/``, and its best-on-validation checkpoint is scored once on the
+validation split (the paper reports its ablations on the Argoverse validation set). The run's result record is
+written beside it (``record.json``) and appended to ``results/<dataset>.jsonl``; a run with a record is skipped, an
+interrupted one resumes from its last checkpoint, so the whole ablation is resumable.
+
+Clean variants (docs/model.md): the feature variants all decode from the context alone, without the decoder's
+last-state input and with the displacement output, so that no input but the points carries time or velocity, and
+the three rows differ in the point features only. The iteration and context variants keep the recipe's decoder.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import statistics
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Final
+
+from rich.table import Table
+
+from ust_bench.atomic import atomic_write_text
+from ust_bench.bench.tables import fmt
+from ust_bench.datasets import get_dataset
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One ablation row.
+
+    Attributes:
+        label: the table's name for it.
+        model: Forecaster hyper-parameters that differ from the recipe.
+        context_range: the windowing's context range (None: the dataset's default; 0: the target's own points).
+    """
+
+    label: str
+    model: Mapping[str, Any] = field(default_factory=dict)
+    context_range: float | None = None
+
+
+#: Decoder settings of the feature variants: nothing but the points may carry time or velocity.
+CLEAN_DECODER: Final[dict[str, Any]] = {"dec_state": False, "dec_output": "displacement"}
+
+#: what -> variant name -> Variant. ``type`` and ``id`` (the is-target flag) are in every feature variant: the
+#: paper's Table IV varies position, time and velocity only.
+ABLATIONS: Final[dict[str, dict[str, Variant]]] = {
+    "features": {
+        "position": Variant("position", {"features": "xy,type,id", **CLEAN_DECODER}),
+        "position+time": Variant("position + time", {"features": "xy,t,type,id", **CLEAN_DECODER}),
+        "position+time+velocity": Variant(
+            "position + time + velocity", {"features": "xy,t,v,type,id", **CLEAN_DECODER}
+        ),
+    },
+    "iterations": {str(n): Variant(f"{n} iteration{'s' if n > 1 else ''}", {"iterations": n}) for n in (1, 2, 3, 4)},
+    "context": {
+        "ust": Variant("UST"),
+        "no-context": Variant("UST without context", context_range=0.0),
+    },
+    # the other trained rows of the paper tables, with the same recipe and seeds: the history-only LSTM baseline
+    # and UST's noise-injected decoder (its K samples; ``ade``/``fde`` score its first sample)
+    "models": {
+        "lstm": Variant("LSTM (no context)", {"network": "lstm"}),
+        "variety": Variant("UST-variety", {"decoder": "variety"}),
+    },
+}
+
+#: Seeds of an ablation by default (the issue asks for at least three).
+DEFAULT_SEEDS: Final[tuple[int, ...]] = (0, 1, 2)
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``"0,1,2"`` -> [0, 1, 2].
+
+    Raises:
+        ValueError: an empty list or a non-integer.
+    """
+    try:
+        seeds = [int(s) for s in text.split(",") if s.strip()]
+    except ValueError:
+        raise ValueError(f"seeds must be comma-separated integers, got {text!r}") from None
+    if not seeds:
+        raise ValueError("give at least one seed")
+    return seeds
+
+
+def run_dir(out: Path, what: str, variant: str, seed: int) -> Path:
+    return out / what / variant / f"s{seed}"
+
+
+def _recipe(dataset: str, overrides: Mapping[str, Any] | None) -> tuple[int, dict[str, Any]]:
+    recipe = dict(get_dataset(dataset).recipe) | dict(overrides or {})
+    return int(recipe.pop("epochs", 20)), recipe
+
+
+def train_and_score(
+    dataset: str,
+    raw: Path | list[Path] | None,
+    data: Path | None,
+    directory: Path,
+    *,
+    seed: int,
+    epochs: int,
+    model: Mapping[str, Any],
+    context_range: float | None = None,
+    split: str = "val",
+    limit_train_batches: int | None = None,
+    extra: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Train one run (resuming an interrupted one; reusing a finished one) and score its best checkpoint on
+    ``split``; returns the result record (not yet appended)."""
+    from ust_bench.bench.records import cpu_model, data_label, make_record, short_label
+    from ust_bench.bench.runner import evaluate, make_datamodule, model_options, predictor_with_data, train
+
+    info_file = directory / "run.json"
+    if info_file.is_file():
+        run = json.loads(info_file.read_text())
+        best, seconds = Path(run["best"]), float(run["seconds"])
+    else:
+        dm = make_datamodule(dataset, raw, data, context_range=context_range, augment_rotation=True, seed=seed)
+        dm.prepare_data()
+        dm.setup()
+        resume = (directory / "checkpoints" / "last.ckpt").is_file()
+        result = train(
+            dm,
+            directory,
+            epochs=epochs,
+            seed=seed,
+            resume=resume,
+            progress=False,
+            limit_train_batches=limit_train_batches,
+            model_kw=model_options(dm, **model),
+        )
+        best, seconds = result.best, result.seconds
+    net, name, info, edm = predictor_with_data(dataset, best, None, raw, data)
+    edm.prepare_data()
+    edm.setup()
+    values, count = evaluate(net, edm.loader(split, batch_size=256), list(edm.spec.metrics))
+    raw_list = [raw] if isinstance(raw, Path) else raw
+    return make_record(
+        dataset,
+        name,
+        split,
+        data_label(raw_list, data),
+        short_label(raw_list, data),
+        values,
+        count,
+        info,
+        seed=seed,
+        epochs=epochs,
+        train_seconds=round(seconds, 1),
+        machine=cpu_model(),
+        **dict(extra or {}),
+    )
+
+
+def run_ablation(
+    dataset: str,
+    what: str,
+    *,
+    raw: Path | list[Path] | None,
+    data: Path | None,
+    out: Path,
+    seeds: Iterable[int] = DEFAULT_SEEDS,
+    epochs: int | None = None,
+    recipe: Mapping[str, Any] | None = None,
+    limit_train_batches: int | None = None,
+    results_root: Path | None = None,
+    report: Callable[[str], None] | None = None,
+    variants: Iterable[str] | None = None,
+) -> list[dict[str, Any]]:
+    """Train and score every variant of ``what`` with every seed; resumable (see the module docstring).
+
+    Args:
+        dataset: registry name.
+        what: a key of :data:`ABLATIONS`.
+        raw, data: the training data (raw files, or a prepared directory).
+        out: the ablation's root folder.
+        seeds: one run per seed and variant.
+        epochs: overrides the recipe's epochs.
+        recipe: overrides of the dataset's recipe (Forecaster hyper-parameters).
+        limit_train_batches: batches per epoch (quick runs).
+        results_root: where ``results/<dataset>.jsonl`` lives (default: the results root).
+        report: called with a line after each run (progress).
+        variants: only these variants (default: all of ``what``'s).
+
+    Returns:
+        The records, one per (variant, seed), in variant then seed order.
+
+    Raises:
+        ValueError: an unknown ``what`` or variant.
+    """
+    from ust_bench.bench.records import append_record
+
+    if what not in ABLATIONS:
+        raise ValueError(f"unknown ablation {what!r}; valid: {sorted(ABLATIONS)}")
+    unknown = sorted(set(variants or ()) - ABLATIONS[what].keys())
+    if unknown:
+        raise ValueError(f"unknown {what} variant(s) {unknown}; valid: {list(ABLATIONS[what])}")
+    n_epochs, base = _recipe(dataset, recipe)
+    n_epochs = epochs or n_epochs
+    seeds = list(seeds)
+    records = []
+    chosen = ABLATIONS[what] if variants is None else {v: ABLATIONS[what][v] for v in variants}
+    for name, variant in chosen.items():
+        for seed in seeds:
+            directory = run_dir(out, what, name, seed)
+            saved = directory / "record.json"
+            if saved.is_file():
+                records.append(json.loads(saved.read_text()))
+                if report:
+                    report(f"{what}/{name}/s{seed}: done before, kept")
+                continue
+            record = train_and_score(
+                dataset,
+                raw,
+                data,
+                directory,
+                seed=seed,
+                epochs=n_epochs,
+                model=base | dict(variant.model),
+                context_range=variant.context_range,
+                limit_train_batches=limit_train_batches,
+                extra={"ablation": what, "variant": name},
+            )
+            record = append_record(record, results_root)
+            atomic_write_text(saved, json.dumps(record, indent=1, sort_keys=True))
+            records.append(record)
+            if report:
+                primary = get_dataset(dataset).spec.primary_metric
+                report(f"{what}/{name}/s{seed}: {primary} {record['metrics'].get(primary, float('nan')):.4f}")
+    return records
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Tables and figure data
+
+
+def mean_std(values: list[float]) -> tuple[float, float]:
+    """Mean and sample standard deviation (0 for one value)."""
+    return statistics.fmean(values), (statistics.stdev(values) if len(values) > 1 else 0.0)
+
+
+def fmt_seeds(values: list[float]) -> str:
+    """``mean ± std`` over seeds (just the value for one seed; ``-`` for none)."""
+    if not values:
+        return "-"
+    m, s = mean_std(values)
+    return fmt(m) if len(values) == 1 else f"{m:.3f} ± {s:.3f}"
+
+
+def ablation_rows(records: list[dict[str, Any]], what: str) -> dict[str, dict[str, list[float]]]:
+    """variant -> metric -> values over seeds (the newest validation record per variant and seed), in
+    :data:`ABLATIONS`' order; variants without records are left out."""
+    newest: dict[tuple[str, Any], dict[str, Any]] = {}
+    for r in records:
+        if r.get("ablation") == what and r.get("split") == "val":  # the test rows of a run are the paper tables
+            newest[(r.get("variant"), r.get("seed"))] = r
+    rows: dict[str, dict[str, list[float]]] = {}
+    for name in ABLATIONS.get(what, {}):
+        for (variant, _), r in sorted(newest.items(), key=lambda kv: str(kv[0][1])):
+            if variant != name:
+                continue
+            for metric, v in r.get("metrics", {}).items():
+                if isinstance(v, (int, float)) and not (isinstance(v, float) and math.isnan(v)):
+                    rows.setdefault(name, {}).setdefault(metric, []).append(float(v))
+    return rows
+
+
+#: Columns of the ablation tables, the first pair the records have: the leaderboard's weighted pair (ApolloScape),
+#: else top-1 ADE/FDE (the paper's ablation metric on Argoverse).
+METRIC_PAIRS: Final[tuple[tuple[str, str], ...]] = (("wsade", "wsfde"), ("ade", "fde"))
+ABLATION_METRICS: Final[tuple[str, ...]] = METRIC_PAIRS[-1]
+
+
+def _metric_pair(rows: dict[str, dict[str, list[float]]]) -> tuple[str, str]:
+    have = {m for r in rows.values() for m in r}
+    return next((p for p in METRIC_PAIRS if set(p) <= have), ABLATION_METRICS)  # type: ignore[return-value]
+
+
+def ablation_table(dataset: str, what: str, records: list[dict[str, Any]]) -> Table | None:
+    """The ablation's table (mean ± std over seeds, the paper's values beside where it has them), or None without
+    records."""
+    rows = ablation_rows(records, what)
+    if not rows:
+        return None
+    published = get_dataset(dataset).published_ablations.get(what, {})
+    titles = {
+        "features": "Table IV - input features",
+        "iterations": "Fig. 6 - refinement iterations",
+        "context": "Context control",
+        "models": "Other trained rows",
+    }
+    pair = _metric_pair(rows)
+    t = Table(title=f"{titles.get(what, what)} ({dataset}, validation split, top-1, mean ± std over seeds)")
+    t.add_column("variant")
+    t.add_column("seeds", justify="right")
+    for metric in pair:
+        t.add_column(metric.upper(), justify="right")
+        if published:
+            t.add_column(f"paper {metric.upper()}", justify="right")
+    for name, variant in ABLATIONS[what].items():
+        if name not in rows:
+            continue
+        cells = [variant.label, str(len(rows[name].get(pair[0], [])))]
+        for metric in pair:
+            cells.append(fmt_seeds(rows[name].get(metric, [])))
+            if published:
+                cells.append(fmt(published.get(name, {}).get(metric)))
+        t.add_row(*cells)
+    return t
+
+
+def refinement_curve(records: list[dict[str, Any]], metric: str = "ade") -> list[tuple[int, float, float, int]]:
+    """Fig. 6's data: (iterations, mean, std, seeds) of ``metric`` for each iteration count with records."""
+    rows = ablation_rows(records, "iterations")
+    return [(int(n), *mean_std(v[metric]), len(v[metric])) for n, v in rows.items() if v.get(metric)]
+
+
+def plot_refinement(records: list[dict[str, Any]], out: Path, dataset: str) -> Path:
+    """Fig. 6: top-1 ADE and FDE against the number of iterations, the mean over seeds with a ±1 std band.
+
+    Raises:
+        ValueError: no iteration records.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ust_bench.atomic import atomic_open
+
+    curves = {m: refinement_curve(records, m) for m in ABLATION_METRICS}
+    if not curves["ade"]:
+        raise ValueError(f"no refinement-iteration records for {dataset}: run `ust-bench ablate {dataset} --what "
+                         "iterations` first")  # fmt: skip
+    fig, axes = plt.subplots(1, len(ABLATION_METRICS), figsize=(7.0, 3.0), dpi=100)
+    for ax, metric in zip(axes, ABLATION_METRICS, strict=True):
+        pts = curves[metric]
+        x = [p[0] for p in pts]
+        mean = [p[1] for p in pts]
+        std = [p[2] for p in pts]
+        ax.plot(x, mean, "o-", color="tab:blue")
+        ax.fill_between(x, [m - s for m, s in zip(mean, std, strict=True)],
+                        [m + s for m, s in zip(mean, std, strict=True)], color="tab:blue", alpha=0.2)  # fmt: skip
+        ax.set_xticks(x)
+        ax.set_xlabel("embed-and-pool iterations")
+        ax.set_ylabel(f"top-1 {metric.upper()} (m)")
+        ax.grid(alpha=0.3)
+    seeds = max(p[3] for p in curves["ade"])
+    fig.suptitle(f"{dataset} validation: refinement iterations (mean ± std over {seeds} seeds)", fontsize=9)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_open(out, "wb") as fh:
+        fig.savefig(fh, format="png")
+    plt.close(fig)
+    return out

@@ -1,0 +1,247 @@
+"""``ust-bench reproduce``: everything the paper reports that the data found here allows, in order, resumable.
+
+For every dataset whose entry has a :class:`~ust_bench.data.entry.Reproduction` and whose release is under the data
+root (``$UST_BENCH_DATA`` or ``../shared/data``):
+
+1. the parameter-free baselines, on the validation split (and on the official test set where its ground truth is
+   available);
+2. every trained group (``bench/ablate.py``: the context control, the other trained rows, Table IV, Fig. 6), one
+   run per variant and seed with the dataset's recipe, each scored on the validation split (its checkpoint chosen
+   there);
+3. on a dataset with a test set: each trained run of the ``context`` and ``models`` groups scored once on it, with
+   the official file scorer (the final rows; the count of test evaluations is written beside them);
+4. ``<out>/results.md``: every table as markdown with the commands, seeds, splits and seconds, and the figures.
+
+Records go to ``<out>/results/<dataset>.jsonl`` (not the user's results root), runs to ``<out>/<dataset>/<group>/
+<variant>/s<seed>``. A step with a saved record is skipped, so an interrupted ``reproduce`` resumes where it
+stopped. ``--quick`` runs one seed, two short epochs and the first two refinement counts: minutes, not hours.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import partial
+from pathlib import Path
+from typing import Any, Final
+
+from ust_bench import paths
+from ust_bench.atomic import atomic_write_text
+from ust_bench.bench.ablate import ABLATIONS, DEFAULT_SEEDS, ablation_table, plot_refinement, run_ablation
+from ust_bench.bench.tables import to_markdown
+from ust_bench.datasets import DATASETS
+
+
+@dataclass(frozen=True)
+class Budget:
+    """How much a reproduction trains.
+
+    Attributes:
+        seeds: one run per seed and variant.
+        epochs: None: each dataset's recipe.
+        limit_train_batches: batches per epoch (None: all).
+        iterations: refinement counts of Fig. 6 (None: all of ``ABLATIONS["iterations"]``).
+        groups: only these trained groups (None: each dataset's).
+    """
+
+    seeds: tuple[int, ...] = DEFAULT_SEEDS
+    epochs: int | None = None
+    limit_train_batches: int | None = None
+    iterations: tuple[str, ...] | None = None
+    groups: tuple[str, ...] | None = None
+
+
+FULL: Final[Budget] = Budget()
+#: ``--quick``: a newcomer sees every step run, in minutes on 2 cores; its numbers mean nothing.
+QUICK: Final[Budget] = Budget(seeds=(0,), epochs=2, limit_train_batches=20, iterations=("1", "2"))
+
+#: Groups whose runs are also scored on the official test set (the final rows; never the ablations).
+TEST_GROUPS: Final[tuple[str, ...]] = ("context", "models")
+
+
+def available(data_root: Path | None = None) -> dict[str, Path]:
+    """Dataset name -> its training release, for the datasets that ``reproduce`` can run here."""
+    root = data_root or paths.real_data_root()
+    out = {}
+    for name, entry in DATASETS.items():
+        plan = entry.reproduction
+        if plan is not None and (root / plan.train).exists():
+            out[name] = root / plan.train
+    return out
+
+
+def _saved(path: Path, make: Callable[[], dict[str, Any]], results: Path) -> dict[str, Any]:
+    """The record saved at ``path``, or ``make()`` appended to the results and saved there."""
+    from ust_bench.bench.records import append_record
+
+    if path.is_file():
+        return json.loads(path.read_text())
+    record = append_record(make(), results)
+    atomic_write_text(path, json.dumps(record, indent=1, sort_keys=True))
+    return record
+
+
+def _baseline_record(
+    out: Path, dataset: str, baseline: str, raw: Path, split: str, test: tuple[Path, Path] | None
+) -> dict[str, Any]:
+    from ust_bench.bench.records import data_label, make_record, short_label
+    from ust_bench.bench.runner import evaluate, predictor_with_data, score_submission
+
+    model, name, info, dm = predictor_with_data(dataset, None, baseline, test[0] if test else raw, None)
+    if test is not None:
+        test_input, gt = test
+        values, count = score_submission(model, dm, test_input, gt, _submissions(out, dataset, name))
+        return make_record(dataset, name, "test", data_label(test_input, None), short_label(test_input, None),
+                           values, count, info | {"gt": str(gt)})  # fmt: skip
+    dm.prepare_data()
+    dm.setup()
+    values, count = evaluate(model, dm.loader(split, batch_size=256), list(dm.spec.metrics))
+    return make_record(dataset, name, split, data_label(raw, None), short_label(raw, None), values, count, info)
+
+
+def _submissions(out: Path, dataset: str, name: str) -> Path:
+    """Where a test row's submission files are kept (so the row can be audited)."""
+    import re
+
+    slug = re.sub(r"[^A-Za-z0-9_.-]+", "_", name)
+    return out / "submissions" / f"{dataset}-{slug}-{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+def _test_record(out: Path, dataset: str, train_record: dict[str, Any], test_input: Path, gt: Path) -> dict[str, Any]:
+    """A trained run's best checkpoint scored once on the official test set (the leaderboard's file scorer)."""
+    from ust_bench.bench.records import data_label, make_record, short_label
+    from ust_bench.bench.runner import predictor_with_data, score_submission
+
+    ckpt = Path(train_record["checkpoint"])
+    model, name, info, dm = predictor_with_data(dataset, ckpt, None, test_input, None)
+    values, count = score_submission(model, dm, test_input, gt, _submissions(out, dataset, name))
+    keep = {k: train_record[k] for k in ("seed", "epochs", "train_seconds", "machine", "ablation", "variant")
+            if k in train_record}  # fmt: skip
+    return make_record(dataset, name, "test", data_label(test_input, None), short_label(test_input, None),
+                       values, count, info | {"gt": str(gt)}, **keep)  # fmt: skip
+
+
+def reproduce(
+    out: Path,
+    *,
+    budget: Budget = FULL,
+    datasets: list[str] | None = None,
+    data_root: Path | None = None,
+    report: Callable[[str], None] = print,
+) -> Path:
+    """Run the reproduction (see the module docstring) and write ``<out>/results.md``; returns its path.
+
+    Raises:
+        ValueError: none of the requested datasets is available here.
+    """
+    root = data_root or paths.real_data_root()
+    found = available(root)
+    names = [n for n in (datasets or list(found)) if n in found]
+    if not names:
+        want = datasets or [n for n, e in DATASETS.items() if e.reproduction]
+        raise ValueError(f"no release of {', '.join(want)} under {root} (see docs/datasets.md)")
+    results = out / "results"
+    t0 = time.perf_counter()
+    for name in names:
+        plan = DATASETS[name].reproduction
+        assert plan is not None
+        raw = found[name]
+        test = (root / plan.test_input, root / plan.test_gt) if plan.test_input and plan.test_gt else None
+        report(f"[{name}] baselines {', '.join(plan.baselines)}")
+        for b in plan.baselines:
+            base = out / name / "baselines"
+            _saved(base / f"{b}-val.json", partial(_baseline_record, out, name, b, raw, "val", None), results)
+            if test is not None:
+                _saved(base / f"{b}-test.json", partial(_baseline_record, out, name, b, raw, "test", test), results)
+        for group in [g for g in plan.groups if budget.groups is None or g in budget.groups]:
+            report(f"[{name}] {group}: {', '.join(ABLATIONS[group])} x seeds {','.join(map(str, budget.seeds))}")
+            records = run_ablation(
+                name,
+                group,
+                raw=raw,
+                data=None,
+                out=out / name,
+                seeds=budget.seeds,
+                epochs=budget.epochs,
+                limit_train_batches=budget.limit_train_batches,
+                results_root=results,
+                report=partial(_prefixed, report, name),
+                variants=budget.iterations if group == "iterations" else None,
+            )
+            if test is None or group not in TEST_GROUPS:
+                continue
+            for r in records:
+                saved = out / name / group / r["variant"] / f"s{r['seed']}" / "test_record.json"
+                rec = _saved(saved, partial(_test_record, out, name, r, *test), results)
+                report(f"[{name}] test {rec['model']} s{rec.get('seed')}: {_primary(name, rec)}")
+    path = write_results(out, names, seconds=time.perf_counter() - t0, budget=budget)
+    report(f"wrote {path}")
+    return path
+
+
+def _prefixed(report: Callable[[str], None], dataset: str, line: str) -> None:
+    report(f"[{dataset}] {line}")
+
+
+def _primary(dataset: str, record: dict[str, Any]) -> str:
+    spec = DATASETS[dataset].spec
+    m = record.get("metrics", {})
+    key = next((k for k in (spec.primary_metric, "wsade", "ade") if k in m), None)
+    return f"{key} {m[key]:.4f}" if key else "-"
+
+
+def write_results(out: Path, names: list[str], *, seconds: float, budget: Budget) -> Path:
+    """``<out>/results.md``: each dataset's paper table and ablation tables as markdown, the runs' seconds, the
+    commands that make each row, and the refinement figure."""
+    from ust_bench.bench.records import cpu_model, read_records
+
+    results = out / "results"
+    lines = [
+        "# ust-bench reproduce",
+        "",
+        f"Machine: `{cpu_model()}`. Seeds {','.join(map(str, budget.seeds))}; epochs "
+        f"{budget.epochs or 'per dataset recipe'}; batches per epoch {budget.limit_train_batches or 'all'}. "
+        f"This run: {seconds / 60:.1f} min (steps done before were reused).",
+        "",
+        "Protocol: every checkpoint is chosen on the validation split of the training files; a test set is scored "
+        "only for the final rows (the `context` and `models` runs and the baselines), once per run.",
+        "",
+    ]
+    for name in names:
+        entry = DATASETS[name]
+        records = read_records(name, results)
+        plan = entry.reproduction
+        assert plan is not None and entry.leaderboard is not None
+        lines += [f"## {name}", "", f"Training data: `{plan.train}` (the data root's copy of the public release).", ""]
+        lines += [to_markdown(entry.leaderboard.table(records)), ""]
+        for what in plan.groups:
+            table = ablation_table(name, what, records)
+            if table is not None:
+                lines += [to_markdown(table), ""]
+        tests = [r for r in records if r.get("split") == "test"]
+        if tests:
+            lines += [f"Test-set evaluations made by this reproduction: {len(tests)} (one per final run).", ""]
+        trained = [r for r in records if "train_seconds" in r and r.get("split") != "test"]
+        if trained:
+            lines += ["| run | seed | epochs | train s | samples scored |", "|---|---|---|---|---|"]
+            for r in trained:
+                run = f"{r.get('ablation')}/{r.get('variant')}"
+                lines.append(f"| {run} ({r['model']}) | {r.get('seed')} | {r.get('epochs')} | "
+                             f"{r['train_seconds']:.0f} | {r.get('count')} |")  # fmt: skip
+            lines.append("")
+        if "iterations" in plan.groups and any(r.get("ablation") == "iterations" for r in records):
+            fig = plot_refinement(records, out / "figures" / f"{name}-refinement.png", name)
+            lines += [f"![Fig. 6 on {name}](figures/{fig.name})", ""]
+        lines += ["Commands (each row, by hand):", "", "```"]
+        lines += [f"ust-bench eval {name} --baseline {b} --raw <data>/{plan.train} --split val" for b in plan.baselines]
+        lines += [f"ust-bench ablate {name} --what {g} --raw <data>/{plan.train} --seeds "
+                  f"{','.join(map(str, budget.seeds))}" for g in plan.groups]  # fmt: skip
+        if plan.test_input and plan.test_gt:
+            lines.append(f"ust-bench eval {name} --checkpoint <run>/checkpoints/best.ckpt "
+                         f"--raw <data>/{plan.test_input} --gt <data>/{plan.test_gt}")  # fmt: skip
+        lines += ["```", ""]
+    path = out / "results.md"
+    atomic_write_text(path, "\n".join(lines))
+    return path
