@@ -445,8 +445,8 @@ def test_argoverse_centerline_train_predict_score_and_plot(tmp_path: Path) -> No
     )
     assert scored["count"] == 30 and np.isfinite(scored["min_ade"])
     png = tmp_path / "fig.png"
-    ok(invoke("plot", "scene", "argoverse", "--checkpoint", ckpt, "--raw", csv_dir, "--map-dir", map_dir, "--sequence", "2",
-              "--out", png))  # fmt: skip
+    ok(invoke("plot", "scene", "argoverse", "--checkpoint", ckpt, "--raw", csv_dir, "--map-dir", map_dir,
+              "--sequence", "2", "--out", png))  # fmt: skip
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
 
 
