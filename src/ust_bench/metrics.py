@@ -254,35 +254,46 @@ def fde(
     return _mean_compute(*_displacement_update(pred, target, mask, agent_type, prob, agent_class, final=True))
 
 
-class _PooledDisplacement(Metric):
-    """Shared body of ADE and FDE: one float64 error sum and one count."""
+class _SumCount(Metric):
+    """The states every pooled mean here shares: one float64 error sum and one count, summed across processes;
+    ``compute`` is their ratio (NaN if nothing was counted). Subclasses validate their options and ``update``."""
 
     is_differentiable: bool = False
     higher_is_better: bool = False
     full_state_update: bool = False
-    _final: bool = False
 
     total: Tensor
     count: Tensor
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.add_state("total", default=torch.tensor(0.0, dtype=_SUM_DTYPE), dist_reduce_fx="sum")
+        self.add_state("count", default=torch.tensor(0, dtype=torch.long), dist_reduce_fx="sum")
+
+    def _add(self, total: Tensor, count: Tensor) -> None:
+        self.total += total.to(_SUM_DTYPE)
+        self.count += count
+
+    def compute(self) -> Tensor:
+        """Scalar float64 mean error in metres (NaN if nothing was counted)."""
+        return _mean_compute(self.total, self.count)
+
+
+class _PooledDisplacement(_SumCount):
+    """Shared body of ADE and FDE: errors pooled over valid (sample, step) pairs."""
+
+    _final: bool = False
 
     def __init__(self, agent_class: str | None = None, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         _check_class(agent_class)
         self.agent_class = agent_class
-        self.add_state("total", default=torch.tensor(0.0, dtype=_SUM_DTYPE), dist_reduce_fx="sum")
-        self.add_state("count", default=torch.tensor(0, dtype=torch.long), dist_reduce_fx="sum")
 
     def update(
         self, pred: Tensor, target: Tensor, mask: Tensor, agent_type: Tensor, prob: Tensor | None = None
     ) -> None:
         """Accumulate one batch; shapes as in ``ade``."""
-        total, count = _displacement_update(pred, target, mask, agent_type, prob, self.agent_class, self._final)
-        self.total += total
-        self.count += count
-
-    def compute(self) -> Tensor:
-        """Scalar float64 error in metres (NaN if nothing was counted)."""
-        return _mean_compute(self.total, self.count)
+        self._add(*_displacement_update(pred, target, mask, agent_type, prob, self.agent_class, self._final))
 
 
 class ADE(_PooledDisplacement):
@@ -533,23 +544,14 @@ def miss_rate(
     return _mean_compute(misses.to(_SUM_DTYPE), n)
 
 
-class _MinK(Metric):
-    """Shared body of the best-of-K metrics: one float64 sum over sequences and the sequence count."""
-
-    is_differentiable: bool = False
-    higher_is_better: bool = False
-    full_state_update: bool = False
-
-    total: Tensor
-    count: Tensor
+class _MinK(_SumCount):
+    """Shared body of the best-of-K metrics: a mean over sequences."""
 
     def __init__(self, k: int = DEFAULT_K, miss_threshold: float = DEFAULT_MISS_THRESHOLD, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         _check_k(k, miss_threshold)
         self.k = k
         self.miss_threshold = miss_threshold
-        self.add_state("total", default=torch.tensor(0.0, dtype=_SUM_DTYPE), dist_reduce_fx="sum")
-        self.add_state("count", default=torch.tensor(0, dtype=torch.long), dist_reduce_fx="sum")
 
     def _pick(self, parts: tuple[Tensor, Tensor, Tensor, Tensor]) -> Tensor:
         raise NotImplementedError
@@ -559,12 +561,7 @@ class _MinK(Metric):
     ) -> None:
         """Accumulate one batch; shapes as in ``min_ade`` (``agent_type`` is unused)."""
         parts = _min_k_update(pred, target, mask, prob, self.k, self.miss_threshold)
-        self.total += self._pick(parts).to(_SUM_DTYPE)
-        self.count += parts[3]
-
-    def compute(self) -> Tensor:
-        """Scalar float64 mean over sequences (NaN if none was counted)."""
-        return _mean_compute(self.total, self.count)
+        self._add(self._pick(parts), parts[3])
 
 
 class MinADE(_MinK):
@@ -737,36 +734,22 @@ def min_fde_per_agent(
     return _mean_compute(total, count)
 
 
-class _MinOfAgents(Metric):
-    """Shared body of the per-pedestrian best-of-N metrics: float64 sum of the chosen errors and their count."""
+class _MinOfAgents(_SumCount):
+    """Shared body of the per-pedestrian best-of-N metrics: a mean of the chosen errors."""
 
-    is_differentiable: bool = False
-    higher_is_better: bool = False
-    full_state_update: bool = False
     _final: bool = False
-
-    total: Tensor
-    count: Tensor
 
     def __init__(self, num_samples: int = SGAN_SAMPLES, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         _check_samples(num_samples)
         self.num_samples = num_samples
-        self.add_state("total", default=torch.tensor(0.0, dtype=_SUM_DTYPE), dist_reduce_fx="sum")
-        self.add_state("count", default=torch.tensor(0, dtype=torch.long), dist_reduce_fx="sum")
 
     def update(
         self, pred: Tensor, target: Tensor, mask: Tensor, agent_type: Tensor, prob: Tensor | None = None
     ) -> None:
         """Accumulate one batch; shapes as in ``min_ade_per_agent`` (``agent_type`` is unused)."""
         sums = _per_agent_compute(*_sample_errors_update(pred, target, mask, prob, self.num_samples))
-        total, count = sums[2:] if self._final else sums[:2]
-        self.total += total
-        self.count += count
-
-    def compute(self) -> Tensor:
-        """Scalar float64 error (m); NaN if nothing was counted."""
-        return _mean_compute(self.total, self.count)
+        self._add(*(sums[2:] if self._final else sums[:2]))
 
 
 class MinADEPerAgent(_MinOfAgents):
