@@ -471,3 +471,23 @@ def test_ngsim_predict_refused_and_plot_picks_a_vehicle(data: dict[str, Path], t
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     missing = invoke(*args, "--track", track, "--frame", -1, "--out", tmp_path / "no.png")
     assert missing.exit_code == 2 and "no sample of 'us101-0750-0805'" in missing.output
+
+def test_explain_and_plot_partition(data: dict[str, Path], checkpoint: Path, tmp_path: Path) -> None:
+    import pyarrow.parquet as pq
+
+    out = tmp_path / "explain"
+    result = ok(invoke("explain", "apolloscape", "--checkpoint", checkpoint, "--raw", data["apollo"], "--out", out,
+                       "--dims", "0,5", "--limit", "60", "--top", "2"))  # fmt: skip
+    assert pq.read_table(out / "winners.parquet").num_rows == 120
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["dims"] == [0, 5] and summary["samples"] == 60 and summary["dims_from"] == "given"
+    assert sorted(p.name for p in (out / "figures").glob("*.png")) == ["dim_000.png", "dim_005.png", "summary.png"]
+    assert "60samples" in squash(result.output)
+    figs = tmp_path / "figs"
+    ok(invoke("plot", "partition", "--from", out, "--out", figs, "--dims", "5"))
+    assert sorted(p.name for p in figs.glob("*.png")) == ["dim_005.png", "summary.png"]
+    bad = invoke("explain", "apolloscape", "--checkpoint", checkpoint, "--raw", data["apollo"], "--out", out,
+                 "--dims", "0,100000")  # fmt: skip
+    assert bad.exit_code == 2 and "dimsmustbedistinct" in squash(bad.output)
+    missing = invoke("plot", "partition", "--from", tmp_path / "nothing")
+    assert missing.exit_code == 2 and "notanexplanation" in squash(missing.output)

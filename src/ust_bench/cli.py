@@ -68,7 +68,8 @@ USER_ERRORS = (InputError, FileNotFoundError, FileExistsError, KeyError, ValueEr
 
 @app.callback()
 def root() -> None:
-    """UST trajectory-prediction benchmark: prepare, train, eval, predict, export, score, table, plot, demo."""
+    """UST trajectory-prediction benchmark: prepare, train, eval, predict, export, score, explain, ablate,
+    reproduce, table, plot, demo."""
 
 
 def dumps(obj: object) -> str:
@@ -583,7 +584,10 @@ def score_cmd(
     stdout.print(board.render_scores(scores, options))
 
 
-plot_app = typer.Typer(no_args_is_help=True, help="Figures: a scene, the refinement curve (Fig. 6).")
+plot_app = typer.Typer(
+    no_args_is_help=True,
+    help="Figures: a scene (Fig. 4), the learned partition (Fig. 2), the refinement curve (Fig. 6).",
+)
 app.add_typer(plot_app, name="plot")
 
 
@@ -630,6 +634,112 @@ def plot_refinement_cmd(
     except USER_ERRORS as e:
         fail(_message(e))
     stdout.print(str(path))
+
+
+@plot_app.command("partition")
+def plot_partition_cmd(
+    source: Annotated[Path, typer.Option("--from", help="an explanation directory (`ust-bench explain --out`)")],
+    out_dir: Annotated[
+        Path | None, typer.Option("--out", help="directory for the PNGs (default: FROM/figures)")
+    ] = None,
+    dims: Annotated[str, typer.Option(help="comma-separated dimensions to draw (default: every explained one)")] = "",
+    dpi: Annotated[int, typer.Option(help="resolution (a panel is 2.8 inches square)")] = 90,
+) -> None:
+    """Fig. 2: per dimension the density of its winning points (target frame, coloured by time) and its most
+    activating scenes; summary.png shows the densities of all dimensions side by side."""
+    from ust_bench.bench.explain import parse_dims
+    from ust_bench.bench.partition import write_partition_figures
+
+    try:
+        written = write_partition_figures(source, out_dir, dims=parse_dims(dims), dpi=dpi)
+    except USER_ERRORS as e:
+        fail(_message(e))
+    for p in written:
+        stdout.print(str(p))
+
+
+@app.command("explain")
+def explain_cmd(
+    dataset: Annotated[DatasetName, typer.Argument()],
+    checkpoint: Annotated[Path, typer.Option(help="a trained UST checkpoint (a map-free decoder: lstm, variety)")],
+    out: Annotated[Path, typer.Option("--out", help="explanation directory: tables, summary.json, figures/")],
+    raw: RawOpt = None,
+    data: DataOpt = None,
+    split: Annotated[str, typer.Option(help="train | val | test | all")] = "val",
+    fold: FoldOpt = None,
+    dims: Annotated[
+        str, typer.Option(help="comma-separated global-feature dimensions (default: the 12 of largest variance)")
+    ] = "",
+    top: Annotated[int, typer.Option(help="most activating scenes kept and drawn per dimension")] = 4,
+    limit: Annotated[int | None, typer.Option(help="explain only the split's first N samples")] = None,
+    batch_size: Annotated[int, typer.Option()] = 256,
+    figures: Annotated[bool, typer.Option(help="also draw the figures into OUT/figures")] = True,
+) -> None:
+    """The learned partition of space-time (paper Fig. 2): which point wins each global-feature dimension's
+    max-pool in every sample of a split. Writes winners.parquet, scenes.parquet and summary.json to --out, and
+    the figures (``plot partition`` redraws them)."""
+    from ust_bench.bench.explain import DEFAULT_NUM_DIMS, explain, parse_dims
+    from ust_bench.bench.partition import write_partition_figures
+    from ust_bench.bench.runner import predictor_with_data
+
+    if (raw is None) == (data is None):
+        fail("give exactly one of --raw or --data")
+    try:
+        chosen = parse_dims(dims)
+        model, name, info, dm = predictor_with_data(dataset.value, checkpoint, None, raw, data, fold=fold)
+        if raw is not None:
+            prepare_with_progress(dm)
+        dm.setup()
+        with _progress() as bar:
+            tasks: dict[str, Any] = {}
+
+            def tick(phase: str, done: int, total: int) -> None:
+                if phase not in tasks:
+                    what = "rank dimensions by variance" if phase == "rank" else "find the winning points"
+                    tasks[phase] = bar.add_task(what, total=total, file="")
+                bar.update(tasks[phase], completed=done)
+
+            result = explain(
+                model,
+                dm,
+                split,
+                out,
+                dims=chosen,
+                num_dims=DEFAULT_NUM_DIMS,
+                top=top,
+                batch_size=batch_size,
+                limit=limit,
+                progress=tick,
+                info={"model": name, "checkpoint": str(checkpoint)},
+            )
+        written = write_partition_figures(result.out_dir) if figures else []
+    except USER_ERRORS as e:
+        fail(_message(e))
+    import json
+
+    summary = json.loads(result.summary.read_text())
+    t = Table(title=f"{name} on {dataset.value} {split}: {result.samples:,} samples, dims by {summary['dims_from']}")
+    for col in ("dim", "part", "variance", "active", "on target", "median x (m)", "median y (m)", "median t (s)"):
+        t.add_column(col, justify="left" if col == "part" else "right")
+
+    def num(v: float | None, fmt: str) -> str:
+        return "-" if v is None else format(v, fmt)
+
+    for d in summary["per_dim"]:
+        t.add_row(
+            str(d["dim"]),
+            d["part"],
+            num(d["variance"], ".4g"),
+            num(d["active_fraction"], ".0%"),
+            num(d["on_target_fraction"], ".0%"),
+            num(d["median_x"], ".1f"),
+            num(d["median_y"], ".1f"),
+            num(d["median_t"], ".1f"),
+        )
+    stdout.print(t)
+    stdout.print(str(result.out_dir))
+    for p in written:
+        stdout.print(str(p))
 
 
 @app.command("ablate")

@@ -278,3 +278,160 @@ class USTEncoder(nn.Module):
         assert self.target_mlp is not None
         xp, mask = pad_points(x, point_sample, num_samples)  # [B, Pmax_t, F], [B, Pmax_t]
         return masked_max(self.target_mlp.forward_padded(xp, mask), mask)  # [B, Dt]
+
+    # --- the learned partition (paper section III-B, "Permutation Invariant Aggregator", Fig. 2) -------------------
+    # Each dimension of the pooled context is the largest activation of one feature over a sample's points: a
+    # learned partition of space-time, and the point attaining it is the sample's point "in" that partition. The
+    # methods below re-run the layers of :meth:`encode` in the same order (so the context is bit-identical) but keep
+    # the last stage's per-point features, and find the point that attains each max. They are beside the forward
+    # path, not in it: training and inference compute nothing for them.
+    @torch.jit.unused
+    def pool_winners(
+        self, points: torch.Tensor, point_sample: torch.Tensor, num_samples: int
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The context of :meth:`encode` and, per sample and dimension, the point that wins the max-pool.
+
+        The packed path is followed, or the padded reference when ``naive``; either way ``context`` equals
+        ``encode(points, point_sample, num_samples)`` bit for bit in eval mode whenever ``pool == "segment"`` (the
+        model's; only the ONNX export's copy switches to ``"scatter"``, whose target branch agrees to rounding). In
+        training mode BatchNorm normalises with the batch's statistics and updates its running ones, exactly as
+        :meth:`encode` does, and the context is returned before context dropout.
+
+        Ties: the **first** point (lowest row of ``points``) attaining the max wins. After the last ReLU a dimension is
+        often exactly 0 at every point of a sample; then the sample's first point (for a target-branch dimension its
+        first target point) is reported, and the context value 0 says that no point activates the dimension.
+
+        Args:
+            points: [P, NUM_POINT_FIELDS] packed points.
+            point_sample: [P] int64 sample index, sorted ascending.
+            num_samples: B.
+
+        Returns:
+            context: [B, out_dim] the pooled context; dimensions ``[0, width)`` the scene pool, ``[width, out_dim)``
+            the target branch's.
+            winner: [B, out_dim] int64 row of ``points`` attaining each context value; a target-branch dimension
+            only ever names a target point (``is_target == 1``); -1 where the sample has no points (for the target
+            branch: no target point) and the context value is 0.
+
+        Raises:
+            ValueError: on wrongly shaped points or an unsorted ``point_sample``.
+        """
+        if point_sample.shape != points.shape[:1]:
+            raise ValueError(f"point_sample must be [P] = {[points.shape[0]]}, got {list(point_sample.shape)}")
+        if point_sample.numel() > 1 and bool((point_sample[1:] < point_sample[:-1]).any()):
+            raise ValueError("point_sample must be sorted ascending (points grouped by sample)")
+        x = self.point_features(points)  # [P, F]
+        winners = self._scene_naive_winners if self.naive else self._scene_packed_winners
+        ctx, win = winners(x, point_sample, num_samples)  # [B, D], [B, D]
+        if self.target_mlp is None:
+            return ctx, win
+        own = points[:, self._id_col] > 0.5  # [P], the same selection as encode's
+        own_rows = own.nonzero().squeeze(1)  # [P_own] rows of the target points in ``points``
+        target_winners = self._target_naive_winners if self.naive else self._target_packed_winners
+        own_ctx, own_win = target_winners(x[own], point_sample[own], num_samples)  # [B, Dt], [B, Dt] rows of x[own]
+        own_win = torch.where(own_win >= 0, own_rows[own_win.clamp_min(0)], -1)  # [B, Dt] rows of ``points``
+        return torch.cat([ctx, own_ctx], dim=1), torch.cat([win, own_win], dim=1)  # [B, out_dim] x 2
+
+    def _scene_packed_winners(
+        self, x: torch.Tensor, point_sample: torch.Tensor, num_samples: int
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`_scene_packed` step for step, also returning the winning rows (see :meth:`pool_winners`)."""
+        lengths = segment_lengths(point_sample, num_samples)  # [B]
+        d = self.width
+        xt = x.t()  # [F, P]
+        first = self.stem.linears[0]
+        if self.refine_input == "points" and len(self.refine) > 0:
+            ws = [first.weight]
+            for r in self.refine:
+                ws.append(r.linears[0].weight[:, d:])
+            pre = (torch.cat(ws, dim=0) @ xt).split(d, dim=0)  # iterations x [D, P]
+        else:
+            pre = [first.weight @ xt]  # [D, P]
+        h = self.stem(pre[0], skip_first_linear=True)  # [D, P]
+        ctx = self._pool(h, point_sample, lengths, num_samples)  # [D, B]
+        for i, mlp in enumerate(self.refine):
+            w = mlp.linears[0].weight  # [D, D + F_or_D]
+            from_ctx = w[:, :d] @ ctx  # [D, B]
+            from_point = pre[i + 1] if self.refine_input == "points" else w[:, d:] @ h  # [D, P]
+            h = mlp(from_point + from_ctx.index_select(1, point_sample), skip_first_linear=True)  # [D, P]
+            ctx = self._pool(h, point_sample, lengths, num_samples)  # [D, B]
+        return ctx.t(), segment_winners(h, ctx, point_sample).t()  # [B, D], [B, D]
+
+    def _target_packed_winners(
+        self, x: torch.Tensor, point_sample: torch.Tensor, num_samples: int
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`_target_packed`, also returning the winning rows of ``x`` (the target points)."""
+        assert self.target_mlp is not None
+        h = self.target_mlp(x.t())  # [Dt, P_own]
+        ctx = self._pool(h, point_sample, segment_lengths(point_sample, num_samples), num_samples)  # [Dt, B]
+        return ctx.t(), segment_winners(h, ctx, point_sample).t()  # [B, Dt], [B, Dt]
+
+    def _scene_naive_winners(
+        self, x: torch.Tensor, point_sample: torch.Tensor, num_samples: int
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`_scene_naive` step for step, also returning the winning rows."""
+        xp, mask = pad_points(x, point_sample, num_samples)  # [B, Pmax, F], [B, Pmax]
+        h = self.stem.forward_padded(xp, mask)  # [B, Pmax, D]
+        ctx = masked_max(h, mask)  # [B, D]
+        for mlp in self.refine:
+            per_point = xp if self.refine_input == "points" else h  # [B, Pmax, F or D]
+            tiled = ctx.unsqueeze(1).expand(-1, xp.shape[1], -1)  # [B, Pmax, D]
+            h = mlp.forward_padded(torch.cat([tiled, per_point], dim=2), mask)  # [B, Pmax, D]
+            ctx = masked_max(h, mask)  # [B, D]
+        return ctx, padded_winners(h, ctx, mask)  # [B, D], [B, D]
+
+    def _target_naive_winners(
+        self, x: torch.Tensor, point_sample: torch.Tensor, num_samples: int
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`_target_naive`, also returning the winning rows of ``x`` (the target points)."""
+        assert self.target_mlp is not None
+        xp, mask = pad_points(x, point_sample, num_samples)  # [B, Pmax_t, F], [B, Pmax_t]
+        h = self.target_mlp.forward_padded(xp, mask)  # [B, Pmax_t, Dt]
+        ctx = masked_max(h, mask)  # [B, Dt]
+        return ctx, padded_winners(h, ctx, mask)  # [B, Dt], [B, Dt]
+
+
+def segment_winners(h: torch.Tensor, pooled: torch.Tensor, point_sample: torch.Tensor) -> torch.Tensor:
+    """The first point of each sample attaining its per-sample max, feature-major (the argmax of a segment max).
+
+    A max is exact, so the pooled value is one of the sample's values and equality finds it; the lowest row among
+    those equal to it wins.
+
+    Args:
+        h: [D, P] packed per-point features.
+        pooled: [D, B] their per-sample max (:func:`~ust_bench.models.layers.segment_max` of ``h``).
+        point_sample: [P] int64 sample index.
+
+    Returns:
+        [D, B] int64 row in ``[0, P)`` of the winning point; -1 for a sample with no points.
+    """
+    d, p = h.shape
+    hit = h == pooled.index_select(1, point_sample)  # [D, P]
+    rows = torch.arange(p, device=h.device).expand(d, -1)  # [D, P]
+    cand = torch.where(hit, rows, p)  # [D, P] p where the point does not attain the max
+    first = torch.full_like(pooled, p, dtype=torch.long)  # [D, B]
+    first = first.scatter_reduce(1, point_sample.expand(d, -1), cand, "amin", include_self=True)  # [D, B]
+    return torch.where(first == p, -1, first)
+
+
+def padded_winners(h: torch.Tensor, pooled: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """:func:`segment_winners` in the padded layout: the packed row of the first real point attaining each max.
+
+    Args:
+        h: [B, Pmax, D] padded per-point features (the layout of :func:`~ust_bench.models.layers.pad_points`).
+        pooled: [B, D] their masked max.
+        mask: [B, Pmax] bool, real points.
+
+    Returns:
+        [B, D] int64 packed row of the winning point (its sample's first row plus its slot); -1 for a sample with no
+        points.
+    """
+    b, pmax, d = h.shape
+    if pmax == 0:
+        return torch.full((b, d), -1, dtype=torch.long, device=h.device)
+    hit = (h == pooled.unsqueeze(1)) & mask.unsqueeze(-1)  # [B, Pmax, D]
+    slots = torch.arange(pmax, device=h.device).view(1, pmax, 1)  # [1, Pmax, 1]
+    slot = torch.where(hit, slots, pmax).amin(dim=1)  # [B, D]
+    lengths = mask.sum(dim=1)  # [B]
+    starts = torch.cumsum(lengths, 0) - lengths  # [B] first packed row of each sample
+    return torch.where(slot == pmax, -1, starts.unsqueeze(1) + slot)
