@@ -752,6 +752,7 @@ def ablate_cmd(
     epochs: Annotated[int | None, typer.Option(help="epochs (default: the dataset's recipe)")] = None,
     out: Annotated[Path | None, typer.Option("--out", help="ablation root (default: runs/<dataset>-ablate)")] = None,
     limit_train_batches: Annotated[int | None, typer.Option(help="batches per epoch (quick runs)")] = None,
+    variants: Annotated[str | None, typer.Option(help="only these variants, comma-separated (default: all)")] = None,
 ) -> None:
     """Train and score every variant of an ablation with every seed on the validation split; resumable (a run with
     a record is kept, an interrupted one resumed). Prints the table; ``table`` shows it too."""
@@ -771,6 +772,7 @@ def ablate_cmd(
             epochs=epochs,
             limit_train_batches=limit_train_batches,
             report=lambda line: console.print(escape(line)),
+            variants=[v.strip() for v in variants.split(",") if v.strip()] if variants else None,
         )
     except USER_ERRORS as e:
         fail(_message(e))
