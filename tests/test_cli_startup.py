@@ -62,8 +62,20 @@ def test_score_loads_no_heavy_module(apollo_eval: Path) -> None:
 
 @pytest.mark.parametrize(
     "command",
-    ["train", "eval", "predict", "plot", "plot scene", "plot refinement", "plot partition", "ablate", "reproduce",
-     "explain", "prepare", "demo"],  # fmt: skip
+    [
+        "train",
+        "eval",
+        "predict",
+        "plot",
+        "plot scene",
+        "plot refinement",
+        "plot partition",
+        "ablate",
+        "reproduce",
+        "explain",
+        "prepare",
+        "demo",
+    ],  # fmt: skip
 )
 def test_every_command_has_help_without_heavy_imports(command: str) -> None:
     got = run_cli(*command.split(), "--help")

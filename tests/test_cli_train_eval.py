@@ -23,6 +23,7 @@ import pytest
 import torch
 from typer.testing import CliRunner, Result
 
+from ust_bench import paths
 from ust_bench.bench import runner
 from ust_bench.bench.records import read_records
 from ust_bench.cli import app
@@ -472,6 +473,7 @@ def test_ngsim_predict_refused_and_plot_picks_a_vehicle(data: dict[str, Path], t
     missing = invoke(*args, "--track", track, "--frame", -1, "--out", tmp_path / "no.png")
     assert missing.exit_code == 2 and "no sample of 'us101-0750-0805'" in missing.output
 
+
 def test_explain_and_plot_partition(data: dict[str, Path], checkpoint: Path, tmp_path: Path) -> None:
     import pyarrow.parquet as pq
 
@@ -491,3 +493,41 @@ def test_explain_and_plot_partition(data: dict[str, Path], checkpoint: Path, tmp
     assert bad.exit_code == 2 and "dimsmustbedistinct" in squash(bad.output)
     missing = invoke("plot", "partition", "--from", tmp_path / "nothing")
     assert missing.exit_code == 2 and "notanexplanation" in squash(missing.output)
+
+
+def test_robustness_records_levels_and_draws_them(data: dict[str, Path], checkpoint: Path, tmp_path: Path) -> None:
+    """CV and a UST checkpoint on the same perturbed samples: level 0 is the plain eval, the records carry the
+    levels in their own file, and --figure draws both models."""
+    plain = eval_json("apolloscape", "--baseline", "cv", "--raw", data["apollo"], "--no-record")
+    got = strict_json(
+        ok(
+            invoke(
+                "robustness",
+                "apolloscape",
+                "--baseline",
+                "cv",
+                "--raw",
+                data["apollo"],
+                "--drops",
+                "0,0.3",
+                "--jitters",
+                "",
+                "--json",
+            )
+        ).stdout  # fmt: skip
+    )
+    assert got["drop"]["0"]["wsade"] == pytest.approx(plain["wsade"], abs=1e-9)
+    assert got["drop"]["0.3"]["wsade"] != got["drop"]["0"]["wsade"]
+    png = tmp_path / "rob.png"
+    ok(invoke("robustness", "apolloscape", "--checkpoint", checkpoint, "--raw", data["apollo"], "--drops", "0,0.3",
+              "--jitters", "0,0.2", "--figure", png))  # fmt: skip
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    lines = (paths.results_root() / "robustness" / "apolloscape.jsonl").read_text().splitlines()
+    recs = [json.loads(x) for x in lines]
+    assert {(r["model"], r["perturbation"], r["level"]) for r in recs} >= {
+        ("CV", "drop", 0.3), ("UST", "jitter", 0.2), ("UST", "drop", 0.0)
+    }  # fmt: skip
+    main = paths.results_root() / "apolloscape.jsonl"
+    assert all("perturbation" not in json.loads(x) for x in (main.read_text().splitlines() if main.is_file() else []))
+    bad = invoke("robustness", "apolloscape", "--baseline", "cv", "--raw", data["apollo"], "--drops", "x")
+    assert bad.exit_code == 2 and "comma-separatednumbers" in squash(bad.output)

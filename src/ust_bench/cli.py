@@ -68,8 +68,8 @@ USER_ERRORS = (InputError, FileNotFoundError, FileExistsError, KeyError, ValueEr
 
 @app.callback()
 def root() -> None:
-    """UST trajectory-prediction benchmark: prepare, train, eval, predict, export, score, explain, ablate,
-    reproduce, table, plot, demo."""
+    """UST trajectory-prediction benchmark: prepare, train, eval, robustness, predict, export, score, explain,
+    ablate, reproduce, table, plot, demo."""
 
 
 def dumps(obj: object) -> str:
@@ -243,6 +243,9 @@ def train_cmd(
     ),
     iterations: Annotated[int, typer.Option(help="embed-and-pool stages (paper: 2, one refinement)")] = 2,
     dec_state: Annotated[bool, typer.Option(help="feed the target's last state (position, velocity) to it")] = True,
+    augment_drop: Annotated[
+        float, typer.Option(min=0.0, max=1.0, help="drop each sample's history points at a rate in [0, P] (train)")
+    ] = 0.0,
 ) -> None:
     """Train UST (or the LSTM baseline) and print the checkpoint path.
 
@@ -267,6 +270,7 @@ def train_cmd(
             align_heading=align_heading,
             batch_size=batch_size,
             augment_rotation=augment_rotation,
+            augment_drop=augment_drop,
             seed=seed,
             map_dir=map_dir,
             fold=fold,
@@ -300,6 +304,7 @@ def train_cmd(
             schedule=schedule,
             num_modes=num_modes,
             fold=fold,
+            augment_drop=augment_drop,
         )
         dev: int | str = int(devices) if devices.isdigit() else devices
         result = train(
@@ -506,6 +511,152 @@ def eval_cmd(
     for k, v in values.items():
         t.add_row(k, ", ".join(f"{x:.3f}" for x in v) if isinstance(v, list) else f"{v:.4f}")
     stdout.print(t)
+
+
+def _levels(option: str, text: str | None) -> list[float] | None:
+    """``--drops``/``--jitters``: comma-separated numbers ("" for none), or None for the library's defaults."""
+    if text is None:
+        return None
+    try:
+        return [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        fail(f"{option} takes comma-separated numbers, got {text!r}")
+
+
+@app.command("robustness")
+def robustness_cmd(
+    dataset: Annotated[DatasetName, typer.Argument()],
+    checkpoint: Annotated[Path | None, typer.Option(help="a trained checkpoint")] = None,
+    baseline: Annotated[BaselineName | None, typer.Option(help="a parameter-free baseline")] = None,
+    raw: RawOpt = None,
+    data: DataOpt = None,
+    map_dir: MapOpt = None,
+    split: Annotated[str, typer.Option(help="the split scored: val | test | ... (with --gt: the test input)")] = "val",
+    fold: FoldOpt = None,
+    drops: Annotated[
+        str | None, typer.Option(help="comma-separated drop rates in [0, 1] (default 0,0.1,0.2,0.3,0.5; '' none)")
+    ] = None,
+    jitters: Annotated[
+        str | None,
+        typer.Option(help="comma-separated time-stamp jitters, fractions of a step in [0, 0.5) (default 0,...,0.4)"),
+    ] = None,
+    seed: Annotated[int, typer.Option(help="seed of the perturbations (same seed: same perturbed samples)")] = 0,
+    metric: Annotated[
+        MetricName | None, typer.Option(help="the metric drawn and tabled (default: the dataset's primary)")
+    ] = None,
+    figure: Annotated[
+        Path | None, typer.Option("--figure", help="PNG of the metric against the level, one line per model")
+    ] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="print one JSON object")] = False,
+    batch_size: Annotated[int, typer.Option()] = 256,
+    record: Annotated[bool, typer.Option(help="append the records under results/robustness/")] = True,
+    gt: Annotated[
+        Path | None, typer.Option(help="score --raw (the test input) against this ground truth, official scorer")
+    ] = None,
+    considered: Annotated[
+        Path | None, typer.Option(help=_scorer_help("considered", "with --gt, considered objects"))
+    ] = None,
+) -> None:
+    """Score a model on the same samples with missing (--drops) and time-jittered (--jitters) history observations.
+
+    One record per level goes to ``results/robustness/<dataset>.jsonl`` (never into the paper tables). ``--figure``
+    draws every model recorded there for the same split, data and seed (this run's records only with
+    ``--no-record``).
+    """
+    from ust_bench.bench.records import data_label, shape_metrics
+    from ust_bench.bench.robustness import plot_robustness, robustness_records, run_robustness
+
+    if (checkpoint is None) == (baseline is None):
+        fail("give exactly one of --checkpoint or --baseline")
+    if (raw is None) == (data is None):
+        fail("give exactly one of --raw or --data")
+    if gt is not None and raw is None:
+        fail("--gt scores the test input: give it with --raw")
+    spec = DATASETS[dataset.value].spec
+    shown = metric.value if metric else spec.primary_metric
+    names = list(dict.fromkeys([*spec.metrics, shown]))
+    levels = {}  # only the options given: the library holds the default levels
+    for key, option, text in (("drops", "--drops", drops), ("jitters", "--jitters", jitters)):
+        if (parsed := _levels(option, text)) is not None:
+            levels[key] = parsed
+    if levels.get("drops") == [] and levels.get("jitters") == []:
+        fail("no level to score: give --drops or --jitters")
+
+    def progress(rec: dict) -> None:
+        if not as_json:
+            value = rec["metrics"].get(shown)
+            console.print(
+                f"{rec['perturbation']} {rec['level']:g}: {shown} " + ("-" if value is None else f"{value:.4f}")
+            )
+
+    try:
+        records = run_robustness(
+            dataset.value,
+            checkpoint=checkpoint,
+            baseline=baseline.value if baseline else None,
+            raw=raw,
+            data=data,
+            split=split,
+            seed=seed,
+            metrics=names,
+            batch_size=batch_size,
+            map_dir=map_dir,
+            fold=fold,
+            gt=gt,
+            considered=considered,
+            record=record,
+            on_level=progress,
+            prepare=None if as_json else prepare_with_progress,
+            **levels,
+        )
+        if figure is not None:
+            drawn = records
+            if record:  # every model scored on the same samples
+                drawn = robustness_records(
+                    dataset.value, split=records[0]["split"], data=data_label(raw, data), perturb_seed=seed
+                )
+            path = plot_robustness(drawn, figure, metric=shown)
+            console.print(f"figure written to {path}")
+    except USER_ERRORS as e:
+        fail(_message(e))
+    if as_json:
+        out: dict = {}
+        for r in records:
+            out.setdefault(r["perturbation"], {})[f"{r['level']:g}"] = shape_metrics(r["metrics"], spec) | {
+                "count": r["count"]
+            }
+        print(dumps(out))
+        return
+    first = records[0]
+    t = Table(title=f"{first['model']} on {dataset.value} {first['split']} ({first['count']:,} samples, seed {seed})")
+    for col in ("perturbation", "level", shown, f"Δ {shown}"):
+        t.add_column(col, justify="left" if col == "perturbation" else "right")
+    base = {r["perturbation"]: r["metrics"].get(shown) for r in records if r["level"] == 0}
+    for r in records:
+        v, b = r["metrics"].get(shown), base.get(r["perturbation"])
+        delta = "" if b is None or v is None else f"{v - b:+.4f}"
+        t.add_row(r["perturbation"], f"{r['level']:g}", "-" if v is None else f"{v:.4f}", delta)
+    stdout.print(t)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# train --augment-drop P  -- two edits (plus one in bench/runner.py, see the report):
+#
+# 1. a train_cmd option, beside --augment-rotation:
+#     augment_drop: Annotated[
+#         float,
+#         typer.Option(min=0.0, max=1.0, help="missing-observation augmentation: each epoch each training sample "
+#                      "drops its history points at a rate uniform in [0, P]"),
+#     ] = 0.0,
+#
+# 2. passed to the datamodule in train_cmd's make_datamodule(...) call:
+#         augment_rotation=augment_rotation,
+#         augment_drop=augment_drop,
+#
+#    and recorded with the run (so the checkpoint's table row can name it), in model_kw:
+#         "augment_drop": augment_drop,
+#    (only once Forecaster takes an `augment_drop` hyper-parameter; see the report).
+# ---------------------------------------------------------------------------------------------------------------
 
 
 @app.command("predict")

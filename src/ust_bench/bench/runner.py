@@ -33,6 +33,7 @@ def make_datamodule(
     align_heading: bool = False,
     batch_size: int = 128,
     augment_rotation: bool = False,
+    augment_drop: float = 0.0,
     seed: int = 0,
     cache: Path | None = None,
     map_dir: Path | None = None,
@@ -57,6 +58,7 @@ def make_datamodule(
         params=entry.store.params(entry.spec, context_range, align_heading),
         batch_size=batch_size,
         augment_rotation=augment_rotation,
+        augment_drop=augment_drop,
         seed=seed,
         map_dir=map_dir,
         fold=fold,
@@ -80,6 +82,7 @@ def model_options(
     schedule: str = "constant",
     num_modes: int | None = None,
     fold: str | None = None,
+    augment_drop: float = 0.0,
 ) -> dict[str, Any]:
     """The Forecaster hyper-parameters of a training run on ``dm`` (``train``'s options; ``ablate`` and
     ``reproduce`` override some): the windowing it was prepared with is recorded beside them."""
@@ -99,6 +102,7 @@ def model_options(
         "align_heading": dm.entry.store.align_heading(dm.params),
         "num_modes": num_modes or dm.spec.num_modes,
         "fold": fold or "",
+        "augment_drop": augment_drop,
     }
 
 
@@ -296,7 +300,8 @@ def checkpoint_name(hp: dict[str, Any]) -> str:
 
     ``UST``, ``UST-variety``, ``UST-displacement`` (an output other than the residual), ``UST without
     context`` (context range 0), ``UST-180`` (another range), ``UST [xy,t]`` (other input features), ``UST (3
-    iterations)``, ``UST no-state`` (no last-state input); a trained baseline is just its name (``LSTM``).
+    iterations)``, ``UST no-state`` (no last-state input), ``UST +drop-aug 0.3`` (trained with dropped
+    observations); a trained baseline is just its name (``LSTM``).
     """
     from ust_bench.models.encoder import DEFAULT_FEATURES, parse_features
 
@@ -320,6 +325,8 @@ def checkpoint_name(hp: dict[str, Any]) -> str:
         name += f" ({hp['iterations']} iterations)"
     if not hp.get("dec_state", True):
         name += " no-state"
+    if hp.get("augment_drop", 0.0):
+        name += f" +drop-aug {hp['augment_drop']:g}"
     return name
 
 

@@ -18,7 +18,7 @@ from torch.utils.data import DataLoader, Dataset
 from ust_bench import paths
 from ust_bench.data.archives import as_source
 from ust_bench.data.centerlines import LaneParams
-from ust_bench.data.dataset import ContiguousShardSampler, EpochSampler, identity_collate
+from ust_bench.data.dataset import ContiguousShardSampler, EpochSampler, PointSetDataset, identity_collate
 from ust_bench.data.entry import DatasetEntry, Prepared, Progress, WindowingParams
 from ust_bench.data.shards import MANIFEST
 from ust_bench.errors import InputError
@@ -37,6 +37,9 @@ class PointSetDataModule(L.LightningDataModule):
         batch_size: samples per batch (the paper: 128).
         num_workers: DataLoader workers; batches are gathered vectorised, so 0 is usually fastest.
         augment_rotation: random rotation of training samples.
+        augment_drop: P of the missing-observation augmentation of training samples (each drops its history
+            points at a rate uniform in [0, P], redrawn every epoch; ``ust_bench.data.perturb``); 0: off. Needs
+            point-set shards in the generic windowing's form (not NGSIM's lane-box samples).
         seed: seed of shuffling and augmentation.
         map_dir: (datasets whose maps come from ``--map-dir``) the directory of map files. Without it no lane
             table is built and map-based decoders cannot run (the CLI says so and falls back).
@@ -58,6 +61,7 @@ class PointSetDataModule(L.LightningDataModule):
         batch_size: int = 128,
         num_workers: int = 0,
         augment_rotation: bool = False,
+        augment_drop: float = 0.0,
         seed: int = 0,
         map_dir: Path | str | None = None,
         lane_params: LaneParams | None = None,
@@ -73,6 +77,8 @@ class PointSetDataModule(L.LightningDataModule):
             raise ValueError(f"{entry.name} has no folds; got fold {fold!r}")
         if raw is None and data_dir is None:
             raise ValueError("give raw files (raw=...) or a prepared directory (data_dir=...)")
+        if not 0.0 <= augment_drop <= 1.0:
+            raise ValueError(f"augment_drop must lie in [0, 1], got {augment_drop}")
         if map_dir is not None and (entry.maps is None or not entry.maps.needs_dir):
             raise ValueError(f"{entry.name} takes no --map-dir (it has no lane maps, or ships them beside the data)")
         self.entry = entry
@@ -84,6 +90,7 @@ class PointSetDataModule(L.LightningDataModule):
         self.batch_size = batch_size
         self.num_workers = num_workers
         self.augment_rotation = augment_rotation
+        self.augment_drop = augment_drop
         self.seed = seed
         self.map_dir = Path(map_dir) if map_dir is not None else None
         self.lane_params = lane_params or LaneParams()
@@ -195,7 +202,14 @@ class PointSetDataModule(L.LightningDataModule):
             if split != "all" and split not in self.manifest["splits"]:
                 raise KeyError(f"split {split!r} not in {self._dir}; available: {list(self.manifest['splits'])}")
             names = list(self.manifest["splits"]) if split == "all" else [split]
-            self._datasets[split] = self.open_splits(names, augment=self.augment_rotation and split == "train")
+            ds = self.open_splits(names, augment=self.augment_rotation and split == "train")
+            if self.augment_drop > 0 and split == "train":
+                if not isinstance(ds, PointSetDataset):
+                    raise ValueError(
+                        f"{self.entry.name}: augment_drop needs point-set shards; its samples are cut per batch"
+                    )
+                ds.set_augment_drop(self.augment_drop, self.spec.dt)
+            self._datasets[split] = ds
         return self._datasets[split]
 
     def open_splits(self, names: list[str], augment: bool) -> Dataset:

@@ -86,12 +86,36 @@ class PointSetDataset(Augmented, Dataset):
         augment_rotation: rotate each sample by a random angle about its origin (training only; see
             :func:`gather_batch` and :func:`rotation_angles`).
         seed: seed of the augmentation.
+        augment_drop: P of the missing-observation augmentation (training only): each epoch, each sample drops its
+            history points at a rate drawn uniformly in [0, P] (:func:`ust_bench.data.perturb.augment_drop`); 0: off.
+        dt: seconds between steps (``DatasetSpec.dt``); needed when ``augment_drop`` is on.
     """
 
-    def __init__(self, source: Path | SplitArrays, *, augment_rotation: bool = False, seed: int = 0) -> None:
+    def __init__(
+        self,
+        source: Path | SplitArrays,
+        *,
+        augment_rotation: bool = False,
+        seed: int = 0,
+        augment_drop: float = 0.0,
+        dt: float | None = None,
+    ) -> None:
         self.data = source if isinstance(source, SplitArrays) else read_split(Path(source))
         self.augment_rotation = augment_rotation
         self.seed = seed
+        self.set_augment_drop(augment_drop, dt)
+
+    def set_augment_drop(self, augment_drop: float, dt: float | None) -> None:
+        """Switch the missing-observation augmentation on (``augment_drop`` > 0, with the step ``dt`` in s) or off.
+
+        Raises:
+            ValueError: ``augment_drop`` outside [0, 1], or on without a positive ``dt``.
+        """
+        if not 0.0 <= augment_drop <= 1.0:
+            raise ValueError(f"augment_drop must lie in [0, 1], got {augment_drop}")
+        if augment_drop > 0 and (dt is None or not dt > 0):
+            raise ValueError(f"augment_drop needs the dataset's step dt (s), got {dt}")
+        self.augment_drop, self.dt = augment_drop, dt
 
     def __len__(self) -> int:
         return len(self.data)
@@ -101,6 +125,12 @@ class PointSetDataset(Augmented, Dataset):
 
     def __getitems__(self, indices: Sequence[int]) -> Batch:
         idx = np.asarray(indices, dtype=np.int64)  # [B]
+        if self.augment_drop > 0:
+            # imported here: perturb builds on this module's hash (and off, this path is exactly the one below)
+            from ust_bench.data.perturb import augment_drop, select_samples
+
+            own = augment_drop(select_samples(self.data, idx), self.augment_drop, self.seed, self.epoch, self.dt, idx)
+            return gather_batch(own, np.arange(len(idx)), idx, self.angles(idx))
         return gather_batch(self.data, idx, idx, self.angles(idx))
 
     @property

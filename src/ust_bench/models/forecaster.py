@@ -78,6 +78,8 @@ class Forecaster(L.LightningModule):
             eval/predict window alike; None when not recorded (eval then takes the dataset's default). 0 is a
             real value: the target's own points only (the context control).
         align_heading: whether the training data was heading-aligned, recorded likewise.
+        augment_drop: P of the missing-observation augmentation the training data had (``--augment-drop``), recorded
+            so that the run gets its own table row; the augmentation itself runs in the dataset.
     """
 
     def __init__(
@@ -111,6 +113,7 @@ class Forecaster(L.LightningModule):
         fold: str = "",
         context_range: float | None = None,
         align_heading: bool = False,
+        augment_drop: float = 0.0,
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
