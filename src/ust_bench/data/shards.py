@@ -353,51 +353,19 @@ def prepare(
     t_start = time.perf_counter()
     n_workers = min(resolve_workers(workers), max(1, len(tasks)))
     chunk = max(1, min(8, len(tasks) // (16 * n_workers)))  # amortises per-task overhead; no effect on the output
-    sources: list[dict[str, Any]] = []
-    skipped: dict[str, int] = {}
-    split_stats: dict[str, Any] = {}
     with staged_dir(final) as tmp:
-        writers: dict[str, _SplitWriter] = {}
-
-        def writer_for(split: str) -> _SplitWriter:
-            if split not in writers:
-                writers[split] = _SplitWriter(
-                    tmp / split, spec, SampleArrays(), lane_tables=[] if lanes is not None else None
-                )
-            return writers[split]
-
-        for split in spec.splits:  # every split of the spec that is asked for exists, possibly empty
-            if split in splits:
-                writer_for(split)
-        for split in splits:
-            writer_for(split)
+        # every split asked for exists, possibly empty: the spec's splits first, in its order
+        order = [s for s in spec.splits if s in splits] + [s for s in splits if s not in spec.splits]
+        writers = {}
+        for s in order:
+            writers[s] = _SplitWriter(tmp / s, spec, SampleArrays(), lane_tables=[] if lanes is not None else None)
         work = _Work(spec=spec, read=read, params=params, lanes=lanes, split_aware=split_aware)
         fetched = prefetch(src for src, _ in tasks)
         items = zip(fetched, (split for _, split in tasks), strict=True)
         results = ordered_map(_convert, items, workers=n_workers, context=work, chunk=chunk)
         with contextlib.closing(results), contextlib.closing(fetched):
-            for (src, split), res in zip(tasks, results, strict=True):
-                ident = identities[src]
-                if res.skipped is not None:
-                    skipped[res.skipped] = skipped.get(res.skipped, 0) + 1
-                    sources.append(ident | {"split": split, "skipped": res.skipped})
-                else:
-                    writer = writers[split]
-                    for arrays, lane_rows in res.parts:
-                        writer.add(arrays, _rebase(lane_rows, writer.written + len(writer.pending)))
-                    sources.append(
-                        ident
-                        | {
-                            "split": split,
-                            "recordings": res.recordings,
-                            "rows": res.rows,
-                            "frames": res.frames,
-                            "agents": res.agents,
-                            "samples": res.samples,
-                        }
-                    )
-                if progress:
-                    progress(src)
+            sources, skipped = _write_results(tasks, results, writers, identities, progress)
+        split_stats = {}
         for split, writer in writers.items():
             writer.flush()
             split_stats[split] = {
@@ -407,29 +375,69 @@ def prepare(
                 "per_type": writer.per_type or {},
                 "parts": writer.parts,
             }
-        manifest = {
-            "dataset": spec.name,
-            "schema_version": SCHEMA_VERSION,
-            "key": key,
-            "params": asdict(params),
-            "extra": extra or {},
-            "hist_steps": spec.hist_steps,
-            "fut_steps": spec.fut_steps,
-            "dt": spec.dt,
-            "splits": split_stats,
-            "skipped": skipped,
-            "sources": sources,
-            "totals": {
-                "files": len(sources),
-                "rows": sum(s.get("rows", 0) for s in sources),
-                "frames": sum(s.get("frames", 0) for s in sources),
-                "agents": sum(s.get("agents", 0) for s in sources),
-            },
-            "seconds": round(time.perf_counter() - t_start, 3),
-            "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-        }
+        manifest = _manifest(spec, key, params, extra, split_stats, skipped, sources, time.perf_counter() - t_start)
         (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2))
     return final, manifest, False
+
+
+def _write_results(
+    tasks: list[tuple[Source, str]],
+    results: Iterable[_Converted],
+    writers: dict[str, _SplitWriter],
+    identities: dict[Source, dict[str, Any]],
+    progress: Callable[[Source], None] | None,
+) -> tuple[list[dict[str, Any]], dict[str, int]]:
+    """Write each source's converted samples to its split, in task order; returns the manifest's per-source
+    entries and the skip counts."""
+    sources: list[dict[str, Any]] = []
+    skipped: dict[str, int] = {}
+    for (src, split), res in zip(tasks, results, strict=True):
+        ident = identities[src]
+        if res.skipped is not None:
+            skipped[res.skipped] = skipped.get(res.skipped, 0) + 1
+            sources.append(ident | {"split": split, "skipped": res.skipped})
+        else:
+            writer = writers[split]
+            for arrays, lane_rows in res.parts:
+                writer.add(arrays, _rebase(lane_rows, writer.written + len(writer.pending)))
+            counts = ("recordings", "rows", "frames", "agents", "samples")
+            sources.append(ident | {"split": split} | {k: getattr(res, k) for k in counts})
+        if progress:
+            progress(src)
+    return sources, skipped
+
+
+def _manifest(
+    spec: DatasetSpec,
+    key: str,
+    params: WindowParams,
+    extra: dict[str, Any] | None,
+    split_stats: dict[str, Any],
+    skipped: dict[str, int],
+    sources: list[dict[str, Any]],
+    seconds: float,
+) -> dict[str, Any]:
+    return {
+        "dataset": spec.name,
+        "schema_version": SCHEMA_VERSION,
+        "key": key,
+        "params": asdict(params),
+        "extra": extra or {},
+        "hist_steps": spec.hist_steps,
+        "fut_steps": spec.fut_steps,
+        "dt": spec.dt,
+        "splits": split_stats,
+        "skipped": skipped,
+        "sources": sources,
+        "totals": {
+            "files": len(sources),
+            "rows": sum(s.get("rows", 0) for s in sources),
+            "frames": sum(s.get("frames", 0) for s in sources),
+            "agents": sum(s.get("agents", 0) for s in sources),
+        },
+        "seconds": round(seconds, 3),
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
 
 
 @dataclass

@@ -192,48 +192,11 @@ def read_av1_csv(path: str | Path | ArchiveMember, spec: DatasetSpec = ARGOVERSE
             ``hist_steps`` timestamps.
     """
     path = as_source(path)
-    data = read_bytes(path)  # the whole file (~100 KiB): arrow parses it from memory, errors are located in it
-    if not data:
-        raise InputError(path, None, None, "empty file")
-    try:
-        table = pacsv.read_csv(pa.py_buffer(data), read_options=_AV1_READ, convert_options=_AV1_CONVERT)
-    except pa.ArrowInvalid as exc:
-        header = data.split(b"\n", 1)[0].decode("utf-8", errors="replace").strip().split(",")
-        missing = [c for c in AV1_COLUMNS if c not in header]
-        if missing:
-            raise InputError(path, 1, missing[0], f"missing column; header is {','.join(header)}") from None
-        raise _locate_csv_error(path, data, str(exc)) from None
-    names = table.column_names
-    missing = [c for c in AV1_COLUMNS if c not in names]
-    if missing:
-        raise InputError(path, 1, missing[0], f"missing column; header is {','.join(names)}")
+    table = _parse_av1(path)
     n = table.num_rows
-    if n == 0:
-        raise InputError(path, None, None, "no data rows")
     line0 = 2  # data row r (0-based) is on line r + 2: the header is line 1
-
-    ts = table.column("TIMESTAMP").to_numpy()  # [R] float64 s, absolute
-    x = table.column("X").to_numpy()  # [R] m
-    y = table.column("Y").to_numpy()  # [R] m
-    for name, values in (("TIMESTAMP", ts), ("X", x), ("Y", y)):
-        if table.column(name).null_count:
-            r = int(np.argmax(np.asarray(table.column(name).is_null())))
-            raise InputError(path, r + line0, name, "missing or NaN value")
-        _check_finite(path, name, values, line0)
-    track, track_ids = _codes(table.column("TRACK_ID"))
-    role, role_names = _codes(table.column("OBJECT_TYPE"))
-    city_codes, cities = _codes(table.column("CITY_NAME"))
-    if "" in track_ids:
-        r = int(np.argmax(track == track_ids.index("")))
-        raise InputError(path, r + line0, "TRACK_ID", "empty value")
-    unknown = [j for j, v in enumerate(role_names) if v not in AV1_ROLES]
-    if unknown:
-        r = int(np.argmax(np.isin(role, unknown)))
-        raise InputError(path, r + line0, "OBJECT_TYPE", f"unknown value {role_names[role[r]]!r}; expected {AV1_ROLES}")
-    if len(cities) != 1:
-        r = int(np.argmax(city_codes != city_codes[0]))
-        raise InputError(path, r + line0, "CITY_NAME", f"several cities in one sequence: {cities}")
-
+    ts, x, y = _av1_numeric(path, table, line0)
+    track, track_ids, role, role_names, cities = _av1_categories(path, table, line0)
     uniq, step = timestamp_ranks(ts)  # step = rank of the row's timestamp
     track = track.astype(np.int64)
     dup = first_duplicate(step * len(track_ids) + track)
@@ -242,20 +205,8 @@ def read_av1_csv(path: str | Path | ArchiveMember, spec: DatasetSpec = ARGOVERSE
         raise InputError(
             path, r + line0, "TRACK_ID", f"duplicate row for track {track_ids[track[r]]} at this TIMESTAMP"
         )
-
-    agent_code = role_names.index("AGENT") if "AGENT" in role_names else -1
-    is_agent = role == agent_code
-    if not is_agent.any():
-        raise SkipRecording("no AGENT track", path)
-    agent = int(track[np.argmax(is_agent)])  # the first AGENT row's track
-    if (track[is_agent] != agent).any():
-        r = int(np.flatnonzero(is_agent & (track != agent))[0])
-        raise InputError(path, r + line0, "OBJECT_TYPE", "rows of several tracks are labelled AGENT")
+    agent = _av1_agent(path, track, step, role, role_names, spec.hist_steps, line0)
     th = spec.hist_steps
-    observed = int(np.count_nonzero((track == agent) & (step < th)))
-    if observed < th:
-        raise SkipRecording(f"AGENT observed at {observed} of the first {th} steps", path)
-
     rec = Recording(
         name=path.stem,
         source=path,
@@ -279,6 +230,87 @@ def read_av1_csv(path: str | Path | ArchiveMember, spec: DatasetSpec = ARGOVERSE
         has_future=len(uniq) > th,
     )
     return rec, info
+
+
+def _parse_av1(path: Source) -> pa.Table:
+    """The CSV parsed by Arrow, with its columns present and at least one row; errors name the line and field."""
+    data = read_bytes(path)  # the whole file (~100 KiB): arrow parses it from memory, errors are located in it
+    if not data:
+        raise InputError(path, None, None, "empty file")
+    try:
+        table = pacsv.read_csv(pa.py_buffer(data), read_options=_AV1_READ, convert_options=_AV1_CONVERT)
+    except pa.ArrowInvalid as exc:
+        header = data.split(b"\n", 1)[0].decode("utf-8", errors="replace").strip().split(",")
+        missing = [c for c in AV1_COLUMNS if c not in header]
+        if missing:
+            raise InputError(path, 1, missing[0], f"missing column; header is {','.join(header)}") from None
+        raise _locate_csv_error(path, data, str(exc)) from None
+    names = table.column_names
+    missing = [c for c in AV1_COLUMNS if c not in names]
+    if missing:
+        raise InputError(path, 1, missing[0], f"missing column; header is {','.join(names)}")
+    if table.num_rows == 0:
+        raise InputError(path, None, None, "no data rows")
+    return table
+
+
+def _av1_numeric(path: Source, table: pa.Table, line0: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """TIMESTAMP [R] s (absolute), X [R] m, Y [R] m, checked present and finite."""
+    ts = table.column("TIMESTAMP").to_numpy()  # [R] float64 s, absolute
+    x = table.column("X").to_numpy()  # [R] m
+    y = table.column("Y").to_numpy()  # [R] m
+    for name, values in (("TIMESTAMP", ts), ("X", x), ("Y", y)):
+        if table.column(name).null_count:
+            r = int(np.argmax(np.asarray(table.column(name).is_null())))
+            raise InputError(path, r + line0, name, "missing or NaN value")
+        _check_finite(path, name, values, line0)
+    return ts, x, y
+
+
+def _av1_categories(
+    path: Source, table: pa.Table, line0: int
+) -> tuple[np.ndarray, list[str], np.ndarray, list[str], list[str]]:
+    """(track codes [R], track ids, role codes [R], role names, cities), checked: no empty TRACK_ID, known
+    OBJECT_TYPE values, one city."""
+    track, track_ids = _codes(table.column("TRACK_ID"))
+    role, role_names = _codes(table.column("OBJECT_TYPE"))
+    city_codes, cities = _codes(table.column("CITY_NAME"))
+    if "" in track_ids:
+        r = int(np.argmax(track == track_ids.index("")))
+        raise InputError(path, r + line0, "TRACK_ID", "empty value")
+    unknown = [j for j, v in enumerate(role_names) if v not in AV1_ROLES]
+    if unknown:
+        r = int(np.argmax(np.isin(role, unknown)))
+        raise InputError(path, r + line0, "OBJECT_TYPE", f"unknown value {role_names[role[r]]!r}; expected {AV1_ROLES}")
+    if len(cities) != 1:
+        r = int(np.argmax(city_codes != city_codes[0]))
+        raise InputError(path, r + line0, "CITY_NAME", f"several cities in one sequence: {cities}")
+    return track, track_ids, role, role_names, cities
+
+
+def _av1_agent(
+    path: Source,
+    track: np.ndarray,
+    step: np.ndarray,
+    role: np.ndarray,
+    role_names: list[str],
+    th: int,
+    line0: int,
+) -> int:
+    """The AGENT's track code; skips a sequence without one or with one observed at fewer than ``th`` of the first
+    ``th`` steps, refuses several tracks labelled AGENT."""
+    agent_code = role_names.index("AGENT") if "AGENT" in role_names else -1
+    is_agent = role == agent_code
+    if not is_agent.any():
+        raise SkipRecording("no AGENT track", path)
+    agent = int(track[np.argmax(is_agent)])  # the first AGENT row's track
+    if (track[is_agent] != agent).any():
+        r = int(np.flatnonzero(is_agent & (track != agent))[0])
+        raise InputError(path, r + line0, "OBJECT_TYPE", "rows of several tracks are labelled AGENT")
+    observed = int(np.count_nonzero((track == agent) & (step < th)))
+    if observed < th:
+        raise SkipRecording(f"AGENT observed at {observed} of the first {th} steps", path)
+    return agent
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -330,6 +362,48 @@ def read_av2_scenario(
         SkipRecording: the focal track has no rows, or fewer than ``hist_steps`` observed steps.
     """
     path = as_source(path)
+    table = _read_av2_table(path)
+    x, y, step = _av2_positions_and_steps(path, table)
+    track, track_ids, raw_type = _av2_tracks_and_types(path, table, step)
+    focal_id = table.column("focal_track_id")[0].as_py()
+    if focal_id not in track_ids:
+        raise SkipRecording(f"focal track {focal_id} has no rows", path)
+    focal = track_ids.index(focal_id)
+    th = spec.hist_steps
+    observed = int(np.count_nonzero((track == focal) & (step < th)))
+    if observed < th:
+        raise SkipRecording(f"focal track observed at {observed} of the first {th} steps", path)
+    start = table.column("start_timestamp")[0].as_py()
+    uniq_steps = np.unique(step)
+    rec = Recording(
+        name=str(table.column("scenario_id")[0].as_py()),
+        source=path,
+        step=step,
+        t=step * spec.dt,
+        track=track,
+        raw_type=raw_type,
+        x=x,
+        y=y,
+        targets=np.array([focal], dtype=np.int64),
+        anchors=np.array([th - 1], dtype=np.int64),
+    )
+    map_id = table.column("map_id")[0].as_py() if "map_id" in table.column_names else None
+    info = SequenceInfo(
+        seq_id=rec.name,
+        city=str(table.column("city")[0].as_py()),
+        track_ids=tuple(track_ids),
+        target_track=focal,
+        target_id=focal_id,
+        t_origin=float(start) * _NS,
+        num_steps=len(uniq_steps),
+        has_future=bool(uniq_steps.max() >= th),
+        map_id=None if map_id is None else int(map_id),
+    )
+    return rec, info
+
+
+def _read_av2_table(path: Source) -> pa.Table:
+    """The scenario's columns, checked for presence, type and nulls."""
     try:
         parquet = pq.ParquetFile(pa.BufferReader(read_bytes(path)) if isinstance(path, ArchiveMember) else path)
         schema = parquet.schema_arrow
@@ -353,6 +427,11 @@ def read_av2_scenario(
         col = table.column(name)
         if col.null_count:
             raise InputError(path, _first_row(np.asarray(col.is_null())), name, "null value")
+    return table
+
+
+def _av2_positions_and_steps(path: Source, table: pa.Table) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """x [R] m, y [R] m, timestep [R] int64, checked finite and non-negative; one scenario, focal track and city."""
     x = table.column("position_x").to_numpy().astype(np.float64)  # [R] m
     y = table.column("position_y").to_numpy().astype(np.float64)  # [R] m
     for name, values in (("position_x", x), ("position_y", y)):
@@ -366,7 +445,11 @@ def read_av2_scenario(
         if pc.count_distinct(col).as_py() != 1:
             first = col[0]
             raise InputError(path, _first_row(~np.asarray(pc.equal(col, first))), name, "differs between rows")
+    return x, y, step
 
+
+def _av2_tracks_and_types(path: Source, table: pa.Table, step: np.ndarray) -> tuple[np.ndarray, list[str], np.ndarray]:
+    """(track code [R] int64, track ids, raw type [R] int16), with unknown types and duplicate rows refused."""
     track, track_ids = _codes(pc.dictionary_encode(table.column("track_id")))
     type_codes, type_names = _codes(pc.dictionary_encode(table.column("object_type")))
     lut = np.empty(len(type_names), dtype=np.int16)
@@ -379,42 +462,7 @@ def read_av2_scenario(
     if dup is not None:
         r = dup[1]
         raise InputError(path, r + 1, "track_id", f"duplicate row for track {track_ids[track[r]]} at this timestep")
-
-    focal_id = table.column("focal_track_id")[0].as_py()
-    if focal_id not in track_ids:
-        raise SkipRecording(f"focal track {focal_id} has no rows", path)
-    focal = track_ids.index(focal_id)
-    th = spec.hist_steps
-    observed = int(np.count_nonzero((track == focal) & (step < th)))
-    if observed < th:
-        raise SkipRecording(f"focal track observed at {observed} of the first {th} steps", path)
-    start = table.column("start_timestamp")[0].as_py()
-    uniq_steps = np.unique(step)
-    rec = Recording(
-        name=str(table.column("scenario_id")[0].as_py()),
-        source=path,
-        step=step,
-        t=step * spec.dt,
-        track=track,
-        raw_type=lut[type_codes],
-        x=x,
-        y=y,
-        targets=np.array([focal], dtype=np.int64),
-        anchors=np.array([th - 1], dtype=np.int64),
-    )
-    map_id = table.column("map_id")[0].as_py() if "map_id" in table.column_names else None
-    info = SequenceInfo(
-        seq_id=rec.name,
-        city=str(table.column("city")[0].as_py()),
-        track_ids=tuple(track_ids),
-        target_track=focal,
-        target_id=focal_id,
-        t_origin=float(start) * _NS,
-        num_steps=len(uniq_steps),
-        has_future=bool(uniq_steps.max() >= th),
-        map_id=None if map_id is None else int(map_id),
-    )
-    return rec, info
+    return track, track_ids, lut[type_codes]
 
 
 def av2_map_path(scenario_path: str | Path | ArchiveMember) -> Source | None:

@@ -220,44 +220,7 @@ def prepare_highway(
                 stack.callback(pool.shutdown, wait=True, cancel_futures=True)
             for path in files:
                 table = next(parsed)  # not zip(): its reused result tuple would keep the last table alive
-                file_samples = 0
-                file_splits: set[str] = set()
-                written: list[Future[None]] = []
-                for rec in iter_recordings(table, splits=splits, chunk_frames=None):
-                    file_splits.add(rec.split)
-                    st = stats[rec.split]
-                    tgt = highway_targets(rec, spec, params)
-                    rec_i = len(st["recordings"])
-                    written.append(
-                        threads[rec.split].submit(
-                            _write_recording, writers[rec.split], rec, rec_i, tgt, st["samples"], lut
-                        )
-                    )
-                    st["recordings"].append({
-                        "name": rec.name, "source": str(rec.source), "dataset_id": rec.dataset_id,
-                        "parity": rec.parity, "rows": [st["rows"], st["rows"] + len(rec)],
-                        "samples": [st["samples"], st["samples"] + len(tgt)],
-                    })  # fmt: skip
-                    types = np.bincount(lut[np.clip(rec.raw_type[tgt], 0, len(lut) - 1)], minlength=len(AgentType))
-                    for t in AgentType:
-                        st["per_type"][t.name.lower()] += int(types[int(t)])
-                    st["rows"] += len(rec)
-                    st["samples"] += len(tgt)
-                    file_samples += len(tgt)
-                for done in written:  # one file's recordings in memory at most; a write error surfaces here
-                    done.result()
-                for s in file_splits:
-                    stats[s]["files"] += 1
-                sources.append(
-                    source_identity([path])[0]
-                    | {
-                        "split": READER_SPLITS,
-                        "rows": len(table),
-                        "frames": _distinct(table.frame),
-                        "agents": _distinct(table.vehicle),
-                        "samples": file_samples,
-                    }
-                )
+                sources.append(_write_file(path, table, spec, params, splits, writers, threads, stats, lut))
                 del table
                 if progress:
                     progress(path)
@@ -280,6 +243,54 @@ def prepare_highway(
         }
         (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2))
     return final, manifest, False
+
+
+def _write_file(
+    path: Source,
+    table: NgsimTable,
+    spec: DatasetSpec,
+    params: HighwayWindowParams,
+    splits: tuple[str, ...],
+    writers: dict[str, tuple[pq.ParquetWriter, pq.ParquetWriter]],
+    threads: dict[str, ThreadPoolExecutor],
+    stats: dict[str, dict[str, Any]],
+    lut: np.ndarray,
+) -> dict[str, Any]:
+    """Cut one parsed file into recordings, write each on its split's thread (waiting for them: one file's
+    recordings in memory at most), update the split statistics; returns the file's manifest entry."""
+    file_samples = 0
+    file_splits: set[str] = set()
+    written: list[Future[None]] = []
+    for rec in iter_recordings(table, splits=splits, chunk_frames=None):
+        file_splits.add(rec.split)
+        st = stats[rec.split]
+        tgt = highway_targets(rec, spec, params)
+        rec_i = len(st["recordings"])
+        written.append(
+            threads[rec.split].submit(_write_recording, writers[rec.split], rec, rec_i, tgt, st["samples"], lut)
+        )
+        st["recordings"].append({
+            "name": rec.name, "source": str(rec.source), "dataset_id": rec.dataset_id,
+            "parity": rec.parity, "rows": [st["rows"], st["rows"] + len(rec)],
+            "samples": [st["samples"], st["samples"] + len(tgt)],
+        })  # fmt: skip
+        types = np.bincount(lut[np.clip(rec.raw_type[tgt], 0, len(lut) - 1)], minlength=len(AgentType))
+        for t in AgentType:
+            st["per_type"][t.name.lower()] += int(types[int(t)])
+        st["rows"] += len(rec)
+        st["samples"] += len(tgt)
+        file_samples += len(tgt)
+    for done in written:  # a write error surfaces here
+        done.result()
+    for s in file_splits:
+        stats[s]["files"] += 1
+    return source_identity([path])[0] | {
+        "split": READER_SPLITS,
+        "rows": len(table),
+        "frames": _distinct(table.frame),
+        "agents": _distinct(table.vehicle),
+        "samples": file_samples,
+    }
 
 
 def _write_recording(
