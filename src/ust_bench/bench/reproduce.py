@@ -21,8 +21,8 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
 from typing import Any, Final
@@ -42,20 +42,20 @@ class Budget:
         seeds: one run per seed and variant.
         epochs: None: each dataset's recipe.
         limit_train_batches: batches per epoch (None: all).
-        iterations: refinement counts of Fig. 6 (None: all of ``ABLATIONS["iterations"]``).
+        variants: group -> only these of its variants (a group not named: all of them).
         groups: only these trained groups (None: each dataset's).
     """
 
     seeds: tuple[int, ...] = DEFAULT_SEEDS
     epochs: int | None = None
     limit_train_batches: int | None = None
-    iterations: tuple[str, ...] | None = None
+    variants: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
     groups: tuple[str, ...] | None = None
 
 
 FULL: Final[Budget] = Budget()
 #: ``--quick``: a newcomer sees every step run, in minutes on 2 cores; its numbers mean nothing.
-QUICK: Final[Budget] = Budget(seeds=(0,), epochs=2, limit_train_batches=20, iterations=("1", "2"))
+QUICK: Final[Budget] = Budget(seeds=(0,), epochs=2, limit_train_batches=20, variants={"iterations": ("1", "2")})
 
 #: Groups whose runs are also scored on the official test set (the final rows; never the ablations).
 TEST_GROUPS: Final[tuple[str, ...]] = ("context", "models")
@@ -168,7 +168,7 @@ def reproduce(
                 limit_train_batches=budget.limit_train_batches,
                 results_root=results,
                 report=partial(_prefixed, report, name),
-                variants=budget.iterations if group == "iterations" else None,
+                variants=budget.variants.get(group),
             )
             if test is None or group not in TEST_GROUPS:
                 continue
