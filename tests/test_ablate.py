@@ -174,3 +174,19 @@ def test_ablation_table_uses_the_weighted_pair_and_validation_rows_only() -> Non
     header, rows = table_rows(ablation_table("apolloscape", "context", recs))
     assert header == ["variant", "seeds", "WSADE", "WSFDE"]
     assert rows == [["UST", "2", "1.400 ± 0.141", "2.800 ± 0.283"]]
+
+
+def test_reproduce_into_a_new_results_root_reuses_runs_and_their_records(av1_release: Path, tmp_path: Path) -> None:
+    """Runs made before (another results root) are reused, not retrained, and their records reach the new root."""
+    from ust_bench.bench.reproduce import Budget, reproduce
+
+    budget = Budget(seeds=(0,), epochs=1, limit_train_batches=2, groups=("context",))
+    raw = av1_release / "argoverse1" / "forecasting_3k.tar.gz"
+    run_ablation("argoverse", "context", raw=raw, data=None, out=tmp_path / "runs" / "argoverse", seeds=[0],
+                 epochs=1, limit_train_batches=2, results_root=tmp_path / "elsewhere")  # fmt: skip
+    lines: list[str] = []
+    reproduce(tmp_path / "runs", budget=budget, data_root=av1_release, report=lines.append)
+    assert sum("done before, kept" in line for line in lines) == 2
+    lines = (tmp_path / "runs" / "results" / "argoverse.jsonl").read_text().splitlines()
+    models = {json.loads(x)["model"] for x in lines}
+    assert {"UST-displacement", "UST-displacement without context"} <= models

@@ -196,7 +196,7 @@ def run_ablation(
     Raises:
         ValueError: an unknown ``what`` or variant.
     """
-    from ust_bench.bench.records import append_record
+    from ust_bench.bench.records import append_record, ensure_recorded
 
     if what not in ABLATIONS:
         raise ValueError(f"unknown ablation {what!r}; valid: {sorted(ABLATIONS)}")
@@ -214,6 +214,7 @@ def run_ablation(
             saved = directory / "record.json"
             if saved.is_file():
                 records.append(json.loads(saved.read_text()))
+                ensure_recorded(records[-1], results_root)
                 if report:
                     report(f"{what}/{name}/s{seed}: done before, kept")
                 continue

@@ -38,6 +38,13 @@ def append_record(record: dict[str, Any], root: Path | None = None) -> dict[str,
     return record
 
 
+def ensure_recorded(record: dict[str, Any], root: Path | None = None) -> None:
+    """Append a record made earlier (a resumed ``ablate``/``reproduce`` step) unless the results file already holds
+    it, so that a new results root gets every row of the runs it reuses; its own ``date`` is kept."""
+    if record not in read_records(record["dataset"], root):
+        append_record(record, root)
+
+
 def read_records(dataset: str, root: Path | None = None) -> list[dict[str, Any]]:
     """All records of a dataset, oldest first; a corrupt line is reported with its number."""
     path = results_file(dataset, root)

@@ -74,10 +74,12 @@ def available(data_root: Path | None = None) -> dict[str, Path]:
 
 def _saved(path: Path, make: Callable[[], dict[str, Any]], results: Path) -> dict[str, Any]:
     """The record saved at ``path``, or ``make()`` appended to the results and saved there."""
-    from ust_bench.bench.records import append_record
+    from ust_bench.bench.records import append_record, ensure_recorded
 
     if path.is_file():
-        return json.loads(path.read_text())
+        record = json.loads(path.read_text())
+        ensure_recorded(record, results)
+        return record
     record = append_record(make(), results)
     atomic_write_text(path, json.dumps(record, indent=1, sort_keys=True))
     return record
