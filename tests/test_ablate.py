@@ -190,3 +190,14 @@ def test_reproduce_into_a_new_results_root_reuses_runs_and_their_records(av1_rel
     lines = (tmp_path / "runs" / "results" / "argoverse.jsonl").read_text().splitlines()
     models = {json.loads(x)["model"] for x in lines}
     assert {"UST-displacement", "UST-displacement without context"} <= models
+
+
+def test_run_ablation_without_training_keeps_only_what_exists(av1_release: Path, tmp_path: Path) -> None:
+    raw = av1_release / "argoverse1" / "forecasting_3k.tar.gz"
+    kw = dict(raw=raw, data=None, out=tmp_path / "abl", epochs=1, limit_train_batches=2, results_root=tmp_path / "r")
+    run_ablation("argoverse", "iterations", variants=["1"], seeds=[0], **kw)
+    lines: list[str] = []
+    got = run_ablation("argoverse", "iterations", variants=["1", "2"], seeds=[0, 1], train=False,
+                       report=lines.append, **kw)  # fmt: skip
+    assert [(r["variant"], r["seed"]) for r in got] == [("1", 0)]
+    assert sum("not run" in line for line in lines) == 3 and not (tmp_path / "abl" / "iterations" / "2").exists()

@@ -939,6 +939,7 @@ def reproduce_cmd(
     dataset: Annotated[list[DatasetName] | None, typer.Option("--dataset", help="only these (repeatable)")] = None,
     seeds: Annotated[str | None, typer.Option(help="comma-separated seeds (default: 0,1,2; quick: 0)")] = None,
     epochs: Annotated[int | None, typer.Option(help="epochs (default: each dataset's recipe; quick: 2)")] = None,
+    train: Annotated[bool, typer.Option(help="--no-train: assemble the finished runs in OUT, train nothing")] = True,
 ) -> None:
     """Run everything the paper reports that the real data here allows, in order and resumable: baselines, the
     context control and the other trained rows with seeds, Table IV and Fig. 6, test-set rows; writes
@@ -954,6 +955,7 @@ def reproduce_cmd(
             budget = dataclasses.replace(budget, seeds=tuple(parse_seeds(seeds)))
         if epochs is not None:
             budget = dataclasses.replace(budget, epochs=epochs)
+        budget = dataclasses.replace(budget, train=train)
         root = out or paths.runs_root() / ("reproduce-quick" if quick else "reproduce")
         path = reproduce(
             root,

@@ -174,6 +174,7 @@ def run_ablation(
     results_root: Path | None = None,
     report: Callable[[str], None] | None = None,
     variants: Iterable[str] | None = None,
+    train: bool = True,
 ) -> list[dict[str, Any]]:
     """Train and score every variant of ``what`` with every seed; resumable (see the module docstring).
 
@@ -189,6 +190,7 @@ def run_ablation(
         results_root: where ``results/<dataset>.jsonl`` lives (default: the results root).
         report: called with a line after each run (progress).
         variants: only these variants (default: all of ``what``'s).
+        train: False: only what exists (a finished run is scored, one that never finished is left out).
 
     Returns:
         The records, one per (variant, seed), in variant then seed order.
@@ -217,6 +219,10 @@ def run_ablation(
                 ensure_recorded(records[-1], results_root)
                 if report:
                     report(f"{what}/{name}/s{seed}: done before, kept")
+                continue
+            if not train and not (directory / "run.json").is_file():
+                if report:
+                    report(f"{what}/{name}/s{seed}: not run (no training asked for)")
                 continue
             record = train_and_score(
                 dataset,

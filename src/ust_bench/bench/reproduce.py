@@ -44,6 +44,7 @@ class Budget:
         limit_train_batches: batches per epoch (None: all).
         variants: group -> only these of its variants (a group not named: all of them).
         groups: only these trained groups (None: each dataset's).
+        train: False: assemble what exists (finished runs are scored, nothing is trained).
     """
 
     seeds: tuple[int, ...] = DEFAULT_SEEDS
@@ -51,6 +52,7 @@ class Budget:
     limit_train_batches: int | None = None
     variants: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
     groups: tuple[str, ...] | None = None
+    train: bool = True
 
 
 FULL: Final[Budget] = Budget()
@@ -171,6 +173,7 @@ def reproduce(
                 results_root=results,
                 report=partial(_prefixed, report, name),
                 variants=budget.variants.get(group),
+                train=budget.train,
             )
             if test is None or group not in TEST_GROUPS:
                 continue
