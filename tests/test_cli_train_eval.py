@@ -531,3 +531,27 @@ def test_robustness_records_levels_and_draws_them(data: dict[str, Path], checkpo
     assert all("perturbation" not in json.loads(x) for x in (main.read_text().splitlines() if main.is_file() else []))
     bad = invoke("robustness", "apolloscape", "--baseline", "cv", "--raw", data["apollo"], "--drops", "x")
     assert bad.exit_code == 2 and "comma-separatednumbers" in squash(bad.output)
+
+
+def test_compare_a_checkpoint_with_itself_gives_ratio_one(data: dict[str, Path], checkpoint: Path) -> None:
+    got = strict_json(
+        ok(
+            invoke(
+                "compare",
+                "apolloscape",
+                "--checkpoint",
+                checkpoint,
+                "--checkpoint",
+                checkpoint,
+                "--raw",
+                data["apollo"],
+                "--json",
+            )
+        ).stdout  # fmt: skip
+    )
+    assert got["first"] == got["second"] == "UST"
+    rows = got["density"] + got["class"] + got["horizon"]
+    assert rows and all(r["ratio"] == pytest.approx(1.0) and r["n"] > 0 for r in rows)
+    assert {r["group"] for r in got["class"]} <= {"car", "truck", "pedestrian", "cyclist", "other", "unknown"}
+    once = invoke("compare", "apolloscape", "--checkpoint", checkpoint, "--raw", data["apollo"])
+    assert once.exit_code == 2 and "exactlytwice" in squash(once.output)

@@ -68,8 +68,8 @@ USER_ERRORS = (InputError, FileNotFoundError, FileExistsError, KeyError, ValueEr
 
 @app.callback()
 def root() -> None:
-    """UST trajectory-prediction benchmark: prepare, train, eval, robustness, predict, export, score, explain,
-    ablate, reproduce, table, plot, demo."""
+    """UST trajectory-prediction benchmark: prepare, train, eval, robustness, compare, predict, export, score,
+    explain, ablate, reproduce, table, plot, demo."""
 
 
 def dumps(obj: object) -> str:
@@ -891,6 +891,40 @@ def explain_cmd(
     stdout.print(str(result.out_dir))
     for p in written:
         stdout.print(str(p))
+
+
+@app.command("compare")
+def compare_cmd(
+    dataset: Annotated[DatasetName, typer.Argument()],
+    checkpoint: Annotated[list[Path], typer.Option("--checkpoint", help="two checkpoints (give the option twice)")],
+    raw: RawOpt = None,
+    data: DataOpt = None,
+    split: Annotated[str, typer.Option(help="the split scored")] = "val",
+    as_json: Annotated[bool, typer.Option("--json", help="print one JSON object")] = False,
+) -> None:
+    """Where the first checkpoint beats the second: ADE of both on the same samples by neighbour density and by
+    class, and the error at each whole second (ratio below 1: the first is better)."""
+    from ust_bench.bench.compare import compare_checkpoints
+
+    if len(checkpoint) != 2:
+        fail("give --checkpoint exactly twice")
+    if (raw is None) == (data is None):
+        fail("give exactly one of --raw or --data")
+    try:
+        first, second, rows = compare_checkpoints(dataset.value, checkpoint[0], checkpoint[1], raw, data, split)
+    except USER_ERRORS as e:
+        fail(_message(e))
+    if as_json:
+        print(dumps({"first": first, "second": second} | rows))
+        return
+    titles = {"density": "neighbour points", "class": "class", "horizon": "error at"}
+    for part, part_rows in rows.items():
+        t = Table(title=f"{first} vs {second} on {dataset.value} {split}, by {titles[part]}")
+        for col in (titles[part], "samples", f"{first} (m)", f"{second} (m)", "ratio"):
+            t.add_column(col, justify="left" if col == titles[part] else "right")
+        for r in part_rows:
+            t.add_row(r["group"], f"{r['n']:,}", f"{r['a']:.3f}", f"{r['b']:.3f}", f"{r['ratio']:.3f}")
+        stdout.print(t)
 
 
 @app.command("ablate")
