@@ -222,6 +222,12 @@ class USTEncoder(nn.Module):
 
     # The packed, factored model; features are held feature-major, [D, P] (see layers.py).
     def _scene_packed(self, x: torch.Tensor, point_sample: torch.Tensor, num_samples: int) -> torch.Tensor:
+        return self._scene_packed_stages(x, point_sample, num_samples)[1].t()  # [B, D]
+
+    def _scene_packed_stages(
+        self, x: torch.Tensor, point_sample: torch.Tensor, num_samples: int
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The packed stages: (last stage's per-point features [D, P], pooled context [D, B])."""
         lengths = segment_lengths(point_sample, num_samples)  # [B]
         d = self.width
         xt = x.t()  # [F, P]
@@ -242,7 +248,7 @@ class USTEncoder(nn.Module):
             from_point = pre[i + 1] if self.refine_input == "points" else w[:, d:] @ h  # [D, P]  Wp x (or Wp h)
             h = mlp(from_point + from_ctx.index_select(1, point_sample), skip_first_linear=True)  # [D, P]
             ctx = self._pool(h, point_sample, lengths, num_samples)  # [D, B]
-        return ctx.t()  # [B, D]
+        return h, ctx
 
     def _target_packed(self, x: torch.Tensor, point_sample: torch.Tensor, num_samples: int) -> torch.Tensor:
         assert self.target_mlp is not None
@@ -264,6 +270,12 @@ class USTEncoder(nn.Module):
     # The naive reference: padded points, masked BatchNorm and max, the concat layer applied as written. Eager only
     # (TorchScript skips it): the export refuses a naive encoder.
     def _scene_naive(self, x: torch.Tensor, point_sample: torch.Tensor, num_samples: int) -> torch.Tensor:
+        return self._scene_naive_stages(x, point_sample, num_samples)[1]  # [B, D]
+
+    def _scene_naive_stages(
+        self, x: torch.Tensor, point_sample: torch.Tensor, num_samples: int
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The padded stages: (last stage's features [B, Pmax, D], context [B, D], mask [B, Pmax])."""
         xp, mask = pad_points(x, point_sample, num_samples)  # [B, Pmax, F], [B, Pmax]
         h = self.stem.forward_padded(xp, mask)  # [B, Pmax, D]
         ctx = masked_max(h, mask)  # [B, D]
@@ -272,7 +284,7 @@ class USTEncoder(nn.Module):
             tiled = ctx.unsqueeze(1).expand(-1, xp.shape[1], -1)  # [B, Pmax, D]
             h = mlp.forward_padded(torch.cat([tiled, per_point], dim=2), mask)  # [B, Pmax, D]
             ctx = masked_max(h, mask)  # [B, D]
-        return ctx
+        return h, ctx, mask
 
     def _target_naive(self, x: torch.Tensor, point_sample: torch.Tensor, num_samples: int) -> torch.Tensor:
         assert self.target_mlp is not None
@@ -282,9 +294,9 @@ class USTEncoder(nn.Module):
     # --- the learned partition (paper section III-B, "Permutation Invariant Aggregator", Fig. 2) -------------------
     # Each dimension of the pooled context is the largest activation of one feature over a sample's points: a
     # learned partition of space-time, and the point attaining it is the sample's point "in" that partition. The
-    # methods below re-run the layers of :meth:`encode` in the same order (so the context is bit-identical) but keep
-    # the last stage's per-point features, and find the point that attains each max. They are beside the forward
-    # path, not in it: training and inference compute nothing for them.
+    # methods below run the same stages as :meth:`encode` (``_scene_*_stages``, so the context is bit-identical),
+    # keep the last stage's per-point features, and find the point that attains each max. Training and inference
+    # compute nothing for them.
     @torch.jit.unused
     def pool_winners(
         self, points: torch.Tensor, point_sample: torch.Tensor, num_samples: int
@@ -335,26 +347,8 @@ class USTEncoder(nn.Module):
     def _scene_packed_winners(
         self, x: torch.Tensor, point_sample: torch.Tensor, num_samples: int
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """:meth:`_scene_packed` step for step, also returning the winning rows (see :meth:`pool_winners`)."""
-        lengths = segment_lengths(point_sample, num_samples)  # [B]
-        d = self.width
-        xt = x.t()  # [F, P]
-        first = self.stem.linears[0]
-        if self.refine_input == "points" and len(self.refine) > 0:
-            ws = [first.weight]
-            for r in self.refine:
-                ws.append(r.linears[0].weight[:, d:])
-            pre = (torch.cat(ws, dim=0) @ xt).split(d, dim=0)  # iterations x [D, P]
-        else:
-            pre = [first.weight @ xt]  # [D, P]
-        h = self.stem(pre[0], skip_first_linear=True)  # [D, P]
-        ctx = self._pool(h, point_sample, lengths, num_samples)  # [D, B]
-        for i, mlp in enumerate(self.refine):
-            w = mlp.linears[0].weight  # [D, D + F_or_D]
-            from_ctx = w[:, :d] @ ctx  # [D, B]
-            from_point = pre[i + 1] if self.refine_input == "points" else w[:, d:] @ h  # [D, P]
-            h = mlp(from_point + from_ctx.index_select(1, point_sample), skip_first_linear=True)  # [D, P]
-            ctx = self._pool(h, point_sample, lengths, num_samples)  # [D, B]
+        """:meth:`_scene_packed`, also returning the winning rows (see :meth:`pool_winners`)."""
+        h, ctx = self._scene_packed_stages(x, point_sample, num_samples)  # [D, P], [D, B]
         return ctx.t(), segment_winners(h, ctx, point_sample).t()  # [B, D], [B, D]
 
     def _target_packed_winners(
@@ -369,15 +363,8 @@ class USTEncoder(nn.Module):
     def _scene_naive_winners(
         self, x: torch.Tensor, point_sample: torch.Tensor, num_samples: int
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """:meth:`_scene_naive` step for step, also returning the winning rows."""
-        xp, mask = pad_points(x, point_sample, num_samples)  # [B, Pmax, F], [B, Pmax]
-        h = self.stem.forward_padded(xp, mask)  # [B, Pmax, D]
-        ctx = masked_max(h, mask)  # [B, D]
-        for mlp in self.refine:
-            per_point = xp if self.refine_input == "points" else h  # [B, Pmax, F or D]
-            tiled = ctx.unsqueeze(1).expand(-1, xp.shape[1], -1)  # [B, Pmax, D]
-            h = mlp.forward_padded(torch.cat([tiled, per_point], dim=2), mask)  # [B, Pmax, D]
-            ctx = masked_max(h, mask)  # [B, D]
+        """:meth:`_scene_naive`, also returning the winning rows."""
+        h, ctx, mask = self._scene_naive_stages(x, point_sample, num_samples)  # [B, Pmax, D], [B, D], [B, Pmax]
         return ctx, padded_winners(h, ctx, mask)  # [B, D], [B, D]
 
     def _target_naive_winners(
