@@ -62,6 +62,10 @@ _FOLD_DATASETS = _who(lambda e: bool(e.spec.folds))
 FoldOpt = Annotated[
     str | None, typer.Option(help=f"{_FOLD_DATASETS}: the cross-validation fold (its test scene is held out)")
 ]
+GtOpt = Annotated[
+    Path | None, typer.Option(help="score --raw (the test input) against this ground truth, official scorer")
+]
+ConsideredOpt = Annotated[Path | None, typer.Option(help=_scorer_help("considered", "with --gt, considered objects"))]
 #: What a command reports as a one-line error (exit 2) instead of a traceback.
 USER_ERRORS = (InputError, FileNotFoundError, FileExistsError, KeyError, ValueError)
 
@@ -454,12 +458,8 @@ def eval_cmd(
     as_json: Annotated[bool, typer.Option("--json", help="print one JSON object")] = False,
     batch_size: Annotated[int, typer.Option()] = 256,
     record: Annotated[bool, typer.Option(help="append a record under results/")] = True,
-    gt: Annotated[
-        Path | None, typer.Option(help="score --raw (the test input) against this ground truth, official scorer")
-    ] = None,
-    considered: Annotated[
-        Path | None, typer.Option(help=_scorer_help("considered", "with --gt, considered objects"))
-    ] = None,
+    gt: GtOpt = None,
+    considered: ConsideredOpt = None,
 ) -> None:
     """Evaluate a checkpoint or a baseline on a split; prints a table (or JSON) and records the result.
 
@@ -550,12 +550,8 @@ def robustness_cmd(
     as_json: Annotated[bool, typer.Option("--json", help="print one JSON object")] = False,
     batch_size: Annotated[int, typer.Option()] = 256,
     record: Annotated[bool, typer.Option(help="append the records under results/robustness/")] = True,
-    gt: Annotated[
-        Path | None, typer.Option(help="score --raw (the test input) against this ground truth, official scorer")
-    ] = None,
-    considered: Annotated[
-        Path | None, typer.Option(help=_scorer_help("considered", "with --gt, considered objects"))
-    ] = None,
+    gt: GtOpt = None,
+    considered: ConsideredOpt = None,
 ) -> None:
     """Score a model on the same samples with missing (--drops) and time-jittered (--jitters) history observations.
 

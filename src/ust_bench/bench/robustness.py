@@ -26,7 +26,6 @@ from typing import Any, Final
 
 import numpy as np
 import pyarrow as pa
-import torch
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from torch.utils.data import DataLoader, Dataset
@@ -123,35 +122,6 @@ def _point_sets(ds: Dataset, dataset: str) -> PointSetDataset:
     return ds
 
 
-def _score_test_input(
-    model: torch.nn.Module, dm: Any, ds: Dataset, gt: Path, considered: Path | None, out_dir: Path, batch_size: int
-) -> tuple[dict[str, Any], int]:
-    """Predict ``ds`` (the perturbed test input), write the submission to ``out_dir`` and score it with the
-    dataset's official file scorer, as :func:`~ust_bench.bench.runner.score_submission` does for the plain input."""
-    from ust_bench.bench.records import flatten_scores
-    from ust_bench.bench.runner import predict_world
-    from ust_bench.metrics import DEFAULT_K
-
-    board = dm.entry.leaderboard
-    worlds, probs = [], []
-    with torch.no_grad():
-        model.eval()
-        for batch in DataLoader(ds, batch_size=batch_size, collate_fn=identity_collate):
-            world, prob = predict_world(model, batch)  # [B, K, Tf, 2], [B, K]
-            worlds.append(world.numpy())
-            probs.append(prob.numpy())
-    written = board.write_submission(np.concatenate(worlds), np.concatenate(probs), ds.meta, dm.spec, out_dir)
-    options = {
-        "result": written[0],
-        "pred": written[0],
-        "gt": gt,
-        "considered": considered or (written[1] if len(written) > 1 else None),
-        "k": DEFAULT_K,
-    }
-    scores = board.score(options)
-    return flatten_scores(scores), int(scores.get("count", len(ds)))
-
-
 def run_robustness(
     dataset: str,
     *,
@@ -206,7 +176,7 @@ def run_robustness(
             out of range; a dataset whose samples are cut per batch (NGSIM); the errors of the runner's loading.
     """
     from ust_bench.bench.records import append_record, data_label, make_record, short_label
-    from ust_bench.bench.runner import evaluate, predictor_with_data, split_label
+    from ust_bench.bench.runner import evaluate, predictor_with_data, score_submission, split_label
 
     if (checkpoint is None) == (baseline is None):
         raise ValueError("give exactly one of checkpoint or baseline")
@@ -242,7 +212,7 @@ def run_robustness(
         ds = PerturbedDataset(base, transform)
         if gt is not None:
             out_dir = out_root / f"{dataset}-{name}-{kind}{level:g}-s{seed}".replace(" ", "_")
-            values, count = _score_test_input(model, dm, ds, gt, considered, out_dir, batch_size)
+            values, count = score_submission(model, dm, raw, gt, out_dir, considered, ds, batch_size)
         else:
             loader = DataLoader(ds, batch_size=batch_size, collate_fn=identity_collate)
             values, count = evaluate(model, loader, names)

@@ -376,9 +376,17 @@ def evaluate(
 
 
 def predict_submission(
-    model: torch.nn.Module, dm: PointSetDataModule, raw: Path | list[Path], out_dir: Path
+    model: torch.nn.Module,
+    dm: PointSetDataModule,
+    raw: Path | list[Path],
+    out_dir: Path,
+    dataset: Any = None,
+    batch_size: int = 256,
 ) -> list[Path]:
     """Predict every input sequence and write the dataset's submission files; returns their paths.
+
+    ``dataset`` replaces the input's own samples (``dm.prediction_dataset(raw)``) with others of the same
+    sequences, e.g. the perturbed ones of ``robustness``.
 
     Raises:
         ValueError: the dataset has no submission format.
@@ -391,8 +399,8 @@ def predict_submission(
     if board is None or board.write_submission is None:
         have = sorted(k for k, e in DATASETS.items() if e.leaderboard and e.leaderboard.write_submission)
         raise ValueError(f"no submission format for {dm.entry.name!r}; have: {have}")
-    ds = dm.prediction_dataset(raw)
-    loader = torch.utils.data.DataLoader(ds, batch_size=256, collate_fn=identity_collate)
+    ds = dataset if dataset is not None else dm.prediction_dataset(raw)
+    loader = torch.utils.data.DataLoader(ds, batch_size=batch_size, collate_fn=identity_collate)
     worlds, probs = [], []
     with torch.no_grad():
         model.eval()
@@ -528,6 +536,8 @@ def score_submission(
     gt: Path,
     out_dir: Path,
     considered: Path | None = None,
+    dataset: Any = None,
+    batch_size: int = 256,
 ) -> tuple[dict[str, Any], int]:
     """Predict the test input ``raw``, write the dataset's submission and score it with the official file scorer.
 
@@ -542,6 +552,7 @@ def score_submission(
         out_dir: where the submission files go (kept, so a row can be audited).
         considered: ApolloScape's ``considered_objects.txt``; default: the one the submission writer derives from
             the input (the objects present in each sequence's last observed frame, the official rule).
+        dataset, batch_size: as :func:`predict_submission`.
 
     Returns:
         (metric name -> value, flattened as the record's metric keys, e.g. ``ade_vehicle``; scored sample count).
@@ -555,7 +566,7 @@ def score_submission(
     if board is None or board.score is None:
         have = sorted(k for k, e in DATASETS.items() if e.leaderboard and e.leaderboard.score)
         raise ValueError(f"no official file scorer for {dm.entry.name!r}; have: {have}")
-    written = predict_submission(model, dm, raw, out_dir)
+    written = predict_submission(model, dm, raw, out_dir, dataset, batch_size)
     options = {
         "result": written[0],
         "pred": written[0],
@@ -564,5 +575,5 @@ def score_submission(
         "k": DEFAULT_K,
     }
     scores = board.score(options)
-    count = int(scores.get("count", len(dm.prediction_dataset(raw))))
+    count = int(scores.get("count", len(dataset if dataset is not None else dm.prediction_dataset(raw))))
     return flatten_scores(scores), count
