@@ -132,7 +132,7 @@ def test_run_ablation_is_resumable(av1_release: Path, tmp_path: Path) -> None:
     lines: list[str] = []
     first = run_ablation("argoverse", "iterations", variants=["1", "2"], report=lines.append, **kw)
     assert [(r["variant"], r["seed"]) for r in first] == [("1", 0), ("1", 1), ("2", 0), ("2", 1)]
-    assert {r["model"] for r in first} == {"UST-displacement (1 iterations)", "UST-displacement"}
+    assert {r["model"] for r in first} == {"UST-displacement (1 iteration)", "UST-displacement"}
     assert all(r["hparams"]["iterations"] == int(r["variant"]) and r["split"] == "val" for r in first)
     run_json = out / "iterations" / "1" / "s0" / "run.json"
     stamp = run_json.stat().st_mtime_ns

@@ -322,7 +322,7 @@ def checkpoint_name(hp: dict[str, Any]) -> str:
     if features != DEFAULT_FEATURES:
         name += f" [{features}]"
     if int(hp.get("iterations", 2)) != 2:
-        name += f" ({hp['iterations']} iterations)"
+        name += f" ({hp['iterations']} iteration{'' if int(hp['iterations']) == 1 else 's'})"
     if not hp.get("dec_state", True):
         name += " no-state"
     if hp.get("augment_drop", 0.0):
