@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import json
 import math
-import statistics
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,7 +25,7 @@ from typing import Any, Final
 from rich.table import Table
 
 from ust_bench.atomic import atomic_write_text
-from ust_bench.bench.tables import fmt
+from ust_bench.bench.tables import SeedMean, fmt
 from ust_bench.datasets import get_dataset
 
 
@@ -249,19 +248,6 @@ def run_ablation(
 # Tables and figure data
 
 
-def mean_std(values: list[float]) -> tuple[float, float]:
-    """Mean and sample standard deviation (0 for one value)."""
-    return statistics.fmean(values), (statistics.stdev(values) if len(values) > 1 else 0.0)
-
-
-def fmt_seeds(values: list[float]) -> str:
-    """``mean ± std`` over seeds (just the value for one seed; ``-`` for none)."""
-    if not values:
-        return "-"
-    m, s = mean_std(values)
-    return fmt(m) if len(values) == 1 else f"{m:.3f} ± {s:.3f}"
-
-
 def ablation_rows(records: list[dict[str, Any]], what: str) -> dict[str, dict[str, list[float]]]:
     """variant -> metric -> values over seeds (the newest validation record per variant and seed), in
     :data:`ABLATIONS`' order; variants without records are left out."""
@@ -317,7 +303,8 @@ def ablation_table(dataset: str, what: str, records: list[dict[str, Any]]) -> Ta
             continue
         cells = [variant.label, str(len(rows[name].get(pair[0], [])))]
         for metric in pair:
-            cells.append(fmt_seeds(rows[name].get(metric, [])))
+            values = rows[name].get(metric, [])
+            cells.append(fmt(SeedMean(values)) if values else "-")
             if published:
                 cells.append(fmt(published.get(name, {}).get(metric)))
         t.add_row(*cells)
@@ -327,7 +314,8 @@ def ablation_table(dataset: str, what: str, records: list[dict[str, Any]]) -> Ta
 def refinement_curve(records: list[dict[str, Any]], metric: str = "ade") -> list[tuple[int, float, float, int]]:
     """Fig. 6's data: (iterations, mean, std, seeds) of ``metric`` for each iteration count with records."""
     rows = ablation_rows(records, "iterations")
-    return [(int(n), *mean_std(v[metric]), len(v[metric])) for n, v in rows.items() if v.get(metric)]
+    pooled = {int(n): SeedMean(v[metric]) for n, v in rows.items() if v.get(metric)}
+    return [(n, float(m), m.std, m.n) for n, m in pooled.items()]
 
 
 def plot_refinement(records: list[dict[str, Any]], out: Path, dataset: str) -> Path:
