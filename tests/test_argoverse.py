@@ -421,3 +421,29 @@ def test_timestamp_ranks_equal_np_unique(seed: int) -> None:
         np.testing.assert_array_equal(uniq, ref_u)
         np.testing.assert_array_equal(rank, ref_r.reshape(-1))
         assert rank.dtype == np.int64
+
+
+def test_train_full_tracks_adds_fully_observed_targets_to_the_train_split_only(tmp_path: Path) -> None:
+    """--train-full-tracks: every other track observed at all 50 steps becomes a training target; validation keeps
+    the AGENT alone, and the cache key tells the two preparations apart."""
+    from ust_bench.data.datamodule import PointSetDataModule
+    from ust_bench.datasets import DATASETS
+    from ust_bench.datasets.argoverse.synthetic import write_argoverse
+
+    csv_dir, _ = write_argoverse(tmp_path / "av", n_sequences=10, seed=4)
+    plain = PointSetDataModule(DATASETS["argoverse"], raw=csv_dir, cache_root=tmp_path / "c", workers=1)
+    full = PointSetDataModule(
+        DATASETS["argoverse"], raw=csv_dir, cache_root=tmp_path / "c", workers=1, train_full_tracks=True
+    )
+    d0, m0, _ = plain.run_prepare()
+    d1, m1, _ = full.run_prepare()
+    assert d0 != d1
+    assert m0["splits"]["train"]["samples"] == len(plain.splits()["train"])  # the AGENT of each sequence
+    assert m1["splits"]["train"]["samples"] > m0["splits"]["train"]["samples"]
+    assert m1["splits"]["val"]["samples"] == m0["splits"]["val"]["samples"] == len(plain.splits()["val"])
+    t = pq.read_table(d1 / "train", columns=["recording", "fut_mask", "hist_mask"])
+    fut = np.asarray(t.column("fut_mask").combine_chunks().flatten()).reshape(t.num_rows, -1)
+    hist = np.asarray(t.column("hist_mask").combine_chunks().flatten()).reshape(t.num_rows, -1)
+    partial = ~(fut.all(axis=1) & hist.all(axis=1))  # [N] only an AGENT may miss a step of its window
+    assert partial.sum() <= len(full.splits()["train"])
+    assert pq.read_table(d1 / "val").equals(pq.read_table(d0 / "val"))

@@ -250,6 +250,9 @@ def train_cmd(
     augment_drop: Annotated[
         float, typer.Option(min=0.0, max=1.0, help="drop each sample's history points at a rate in [0, P] (train)")
     ] = 0.0,
+    train_full_tracks: Annotated[
+        bool, typer.Option(help="train also on every other track observed through the whole window (Argoverse)")
+    ] = False,
 ) -> None:
     """Train UST (or the LSTM baseline) and print the checkpoint path.
 
@@ -275,6 +278,7 @@ def train_cmd(
             batch_size=batch_size,
             augment_rotation=augment_rotation,
             augment_drop=augment_drop,
+            train_full_tracks=train_full_tracks,
             seed=seed,
             map_dir=map_dir,
             fold=fold,
@@ -309,6 +313,7 @@ def train_cmd(
             num_modes=num_modes,
             fold=fold,
             augment_drop=augment_drop,
+            train_full_tracks=train_full_tracks,
         )
         dev: int | str = int(devices) if devices.isdigit() else devices
         result = train(

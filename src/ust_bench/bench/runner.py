@@ -34,6 +34,7 @@ def make_datamodule(
     batch_size: int = 128,
     augment_rotation: bool = False,
     augment_drop: float = 0.0,
+    train_full_tracks: bool = False,
     seed: int = 0,
     cache: Path | None = None,
     map_dir: Path | None = None,
@@ -59,6 +60,7 @@ def make_datamodule(
         batch_size=batch_size,
         augment_rotation=augment_rotation,
         augment_drop=augment_drop,
+        train_full_tracks=train_full_tracks,
         seed=seed,
         map_dir=map_dir,
         fold=fold,
@@ -83,6 +85,7 @@ def model_options(
     num_modes: int | None = None,
     fold: str | None = None,
     augment_drop: float = 0.0,
+    train_full_tracks: bool = False,
 ) -> dict[str, Any]:
     """The Forecaster hyper-parameters of a training run on ``dm`` (``train``'s options; ``ablate`` and
     ``reproduce`` override some): the windowing it was prepared with is recorded beside them."""
@@ -103,6 +106,7 @@ def model_options(
         "num_modes": num_modes or dm.spec.num_modes,
         "fold": fold or "",
         "augment_drop": augment_drop,
+        "train_full_tracks": train_full_tracks,
     }
 
 
@@ -327,6 +331,8 @@ def checkpoint_name(hp: dict[str, Any]) -> str:
         name += " no-state"
     if hp.get("augment_drop", 0.0):
         name += f" +drop-aug {hp['augment_drop']:g}"
+    if hp.get("train_full_tracks", False):
+        name += " +all-tracks"
     return name
 
 

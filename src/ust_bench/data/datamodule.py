@@ -40,6 +40,8 @@ class PointSetDataModule(L.LightningDataModule):
         augment_drop: P of the missing-observation augmentation of training samples (each drops its history
             points at a rate uniform in [0, P], redrawn every epoch; ``ust_bench.data.perturb``); 0: off. Needs
             point-set shards in the generic windowing's form (not NGSIM's lane-box samples).
+        train_full_tracks: the training split also targets every other track observed at every step of a window
+            (Argoverse: the AGENT is scored, training may use the rest, as HiVT and QCNet do); val/test unchanged.
         seed: seed of shuffling and augmentation.
         map_dir: (datasets whose maps come from ``--map-dir``) the directory of map files. Without it no lane
             table is built and map-based decoders cannot run (the CLI says so and falls back).
@@ -62,6 +64,7 @@ class PointSetDataModule(L.LightningDataModule):
         num_workers: int = 0,
         augment_rotation: bool = False,
         augment_drop: float = 0.0,
+        train_full_tracks: bool = False,
         seed: int = 0,
         map_dir: Path | str | None = None,
         lane_params: LaneParams | None = None,
@@ -91,6 +94,7 @@ class PointSetDataModule(L.LightningDataModule):
         self.num_workers = num_workers
         self.augment_rotation = augment_rotation
         self.augment_drop = augment_drop
+        self.train_full_tracks = train_full_tracks
         self.seed = seed
         self.map_dir = Path(map_dir) if map_dir is not None else None
         self.lane_params = lane_params or LaneParams()
@@ -117,8 +121,11 @@ class PointSetDataModule(L.LightningDataModule):
         return maps is not None and (not maps.needs_dir or self.map_dir is not None)
 
     def extra(self) -> dict[str, Any]:
-        """Further conversion parameters (part of the cache key): the fold, the map source and lane parameters."""
+        """Further conversion parameters (part of the cache key): the fold, the map source and lane parameters,
+        and whether the training split targets every fully observed track."""
         fold = {} if self.fold is None else {"fold": self.fold}
+        if self.train_full_tracks:
+            fold["train_full_tracks"] = True
         if self.entry.maps is None:
             return fold
         if not self.has_maps():
@@ -163,6 +170,7 @@ class PointSetDataModule(L.LightningDataModule):
             extra=self.extra(),
             lanes=self.lanes_hook(),
             workers=self.workers,
+            **({"train_full_tracks": True} if self.train_full_tracks else {}),
         )
 
     def prepare(self, progress: Progress | None = None) -> Prepared:

@@ -258,6 +258,7 @@ class _Work:
     params: WindowParams
     lanes: Callable[[Recording, SampleArrays, int], pa.Table] | None
     split_aware: bool = False
+    train_full_tracks: bool = False
 
 
 @dataclass
@@ -285,8 +286,9 @@ def _convert(work: _Work, task: tuple[Source, str]) -> _Converted:
     out = _Converted()
     frames: set[int] = set()
     agents: set[int] = set()
+    full = work.train_full_tracks and split == "train"
     for rec in recs:
-        arrays = window_recording(rec, work.spec, work.params)
+        arrays = window_recording(rec, work.spec, work.params, full_tracks=full)
         out.parts.append((arrays, work.lanes(rec, arrays, 0) if work.lanes is not None else None))
         out.samples += len(arrays)
         out.recordings += 1
@@ -319,6 +321,7 @@ def prepare(
     lanes: Callable[[Recording, SampleArrays, int], pa.Table] | None = None,
     split_aware: bool = False,
     workers: int | None = None,
+    train_full_tracks: bool = False,
 ) -> tuple[Path, dict[str, Any], bool]:
     """Convert raw sources into shards, once, on every core.
 
@@ -340,6 +343,8 @@ def prepare(
             its parameters must be in ``extra``. It runs in the workers, called with first sample_id 0.
         split_aware: ``read`` takes ``(source, split)`` (a file that gives different recordings to each split).
         workers: processes reading sources; None: every core (``os.cpu_count()``); 1 starts no process.
+        train_full_tracks: the ``train`` split also targets every track fully observed over a window
+            (:func:`~ust_bench.data.windows.window_recording`); must be in ``extra`` too (the cache key).
 
     Returns:
         (directory, manifest, reused): ``reused`` is True when a complete cache already existed.
@@ -359,7 +364,7 @@ def prepare(
         writers = {}
         for s in order:
             writers[s] = _SplitWriter(tmp / s, spec, SampleArrays(), lane_tables=[] if lanes is not None else None)
-        work = _Work(spec=spec, read=read, params=params, lanes=lanes, split_aware=split_aware)
+        work = _Work(spec, read, params, lanes, split_aware, train_full_tracks)
         fetched = prefetch(src for src, _ in tasks)
         items = zip(fetched, (split for _, split in tasks), strict=True)
         results = ordered_map(_convert, items, workers=n_workers, context=work, chunk=chunk)

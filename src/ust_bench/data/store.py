@@ -58,6 +58,7 @@ class PointSetStore(PreparedStore):
         extra: dict[str, Any] | None = None,
         lanes: Any = None,
         workers: int | None = None,
+        train_full_tracks: bool = False,
     ) -> Prepared:
         from ust_bench.data.shards import prepare
 
@@ -74,6 +75,7 @@ class PointSetStore(PreparedStore):
             lanes=lanes,
             split_aware=reader.split_aware,
             workers=workers,
+            train_full_tracks=train_full_tracks,
         )
 
     def open(

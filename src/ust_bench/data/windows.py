@@ -158,13 +158,18 @@ class _Grid:
     tim_p: np.ndarray
 
 
-def window_recording(rec: Recording, spec: DatasetSpec, params: WindowParams) -> SampleArrays:
+def window_recording(
+    rec: Recording, spec: DatasetSpec, params: WindowParams, *, full_tracks: bool = False
+) -> SampleArrays:
     """Cut one recording into samples.
 
     Args:
         rec: canonical observations; (step, track) pairs must be unique (readers enforce it).
         spec: dataset facts (history/future lengths, target types, window mode).
         params: conversion parameters.
+        full_tracks: also make a target of every other track observed at every step of the window (history and
+            future), as HiVT and QCNet train on Argoverse; for a training split whose recordings name their
+            scored targets (Argoverse's AGENT). Other recordings already target every eligible track.
 
     Returns:
         The samples, in anchor order then track order; each sample's arrays are appended to the lists.
@@ -179,7 +184,7 @@ def window_recording(rec: Recording, spec: DatasetSpec, params: WindowParams) ->
     context_ok, target_ok = _eligible_tracks(rec, spec, params, grid)
     with np.errstate(divide="ignore", invalid="ignore"):  # velocities of same-time pairs (no reader makes them)
         for a in _anchor_slots(rec, spec, params, grid).tolist():
-            tgt, fut_present = _window_targets(grid, a, target_ok, min_future)
+            tgt, fut_present = _window_targets(grid, a, target_ok, min_future, full_tracks)
             if len(tgt) == 0:
                 continue
             _cut_window(out, rec.name, grid, a, tgt, fut_present, agent_type, context_ok, params)
@@ -280,14 +285,20 @@ def _anchor_slots(rec: Recording, spec: DatasetSpec, params: WindowParams, grid:
     return np.arange(first, n_steps, params.stride, dtype=np.int64)
 
 
-def _window_targets(grid: _Grid, a: int, target_ok: np.ndarray, min_future: int) -> tuple[np.ndarray, np.ndarray]:
-    """Targets observed at anchor slot ``a`` with at least ``min_future`` observed future steps.
+def _window_targets(
+    grid: _Grid, a: int, target_ok: np.ndarray, min_future: int, full_tracks: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
+    """Targets observed at anchor slot ``a`` with at least ``min_future`` observed future steps (and, with
+    ``full_tracks``, every track observed at all ``Th + Tf`` steps of the window).
 
     Returns:
         ([k] track rows, [k, Tf] bool future masks); k may be 0.
     """
     th, tf = grid.th, grid.tf
-    tgt = np.flatnonzero(grid.present[:, a] & target_ok)
+    ok = target_ok
+    if full_tracks:
+        ok = target_ok | grid.present_p[:, a : a + th + tf].all(axis=1)  # [N] window slots a .. a+Th+Tf-1
+    tgt = np.flatnonzero(grid.present[:, a] & ok)
     if len(tgt) == 0:
         return tgt, np.zeros((0, tf), dtype=bool)
     f = slice(a + th, a + th + tf)

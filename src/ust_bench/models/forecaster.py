@@ -80,6 +80,7 @@ class Forecaster(L.LightningModule):
         align_heading: whether the training data was heading-aligned, recorded likewise.
         augment_drop: P of the missing-observation augmentation the training data had (``--augment-drop``), recorded
             so that the run gets its own table row; the augmentation itself runs in the dataset.
+        train_full_tracks: whether the training split also targeted every fully observed track, recorded likewise.
     """
 
     def __init__(
@@ -114,6 +115,7 @@ class Forecaster(L.LightningModule):
         context_range: float | None = None,
         align_heading: bool = False,
         augment_drop: float = 0.0,
+        train_full_tracks: bool = False,
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
