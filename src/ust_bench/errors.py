@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:  # numpy is imported where a reader needs it, not at CLI start-up
     import numpy as np
@@ -58,6 +59,41 @@ def first_duplicate(key: np.ndarray) -> tuple[int, int] | None:
     if not len(dup):
         return None
     return int(order[dup[0]]), int(order[dup[0] + 1])
+
+
+def numeric_rows(path: Any, numbered: list[tuple[int, list[str]]], fields: Sequence[str]) -> np.ndarray:
+    """Whitespace-split text rows of equal length as numbers, for the readers of text formats.
+
+    Args:
+        path: the source, for the error.
+        numbered: (1-based line number, tokens) of each data line.
+        fields: the column names, for the error.
+
+    Returns:
+        [R, C] float64 values.
+
+    Raises:
+        InputError: naming the line and field of the first token that is not a number, or of the first value that
+            is not finite.
+    """
+    import numpy as np
+
+    ncols = len(numbered[0][1])
+    try:
+        values = np.array([t for _, parts in numbered for t in parts], dtype=np.float64).reshape(len(numbered), ncols)
+    except ValueError:
+        for lineno, parts in numbered:
+            for col, tok in enumerate(parts):
+                try:
+                    float(tok)
+                except ValueError:
+                    raise InputError(path, lineno, fields[col], f"not a number: {tok!r}") from None
+        raise  # pragma: no cover - numpy and float() disagree
+    bad = ~np.isfinite(values)
+    if bad.any():
+        row, col = (int(v) for v in np.argwhere(bad)[0])
+        raise InputError(path, numbered[row][0], fields[col], f"not finite: {values[row, col]}")
+    return values
 
 
 class SkipRecording(Exception):  # noqa: N818 - a control-flow signal, not an error

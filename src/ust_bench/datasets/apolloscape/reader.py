@@ -23,7 +23,7 @@ from ust_bench.data.archives import ArchiveMember, Source, as_source, read_bytes
 from ust_bench.data.files import discover_files, file_level_split
 from ust_bench.data.windows import Recording
 from ust_bench.datasets.apolloscape.spec import APOLLOSCAPE
-from ust_bench.errors import InputError, first_duplicate
+from ust_bench.errors import InputError, first_duplicate, numeric_rows
 
 FIELDS: Final[tuple[str, ...]] = (
     "frame_id",
@@ -66,28 +66,15 @@ def parse_file(path: Path | ArchiveMember) -> np.ndarray:
         raise InputError(
             path, numbered[0][0], None, f"expected {' or '.join(map(str, ACCEPTED_COLUMNS))} columns, got {ncols}"
         )
-    tokens: list[str] = []
+    rows: list[tuple[int, list[str]]] = []
     for lineno, ln in numbered:
         parts = ln.split()
         if len(parts) != ncols:
             raise InputError(
                 path, lineno, None, f"expected {ncols} columns like line {numbered[0][0]}, got {len(parts)}"
             )
-        tokens.extend(parts)
-    try:
-        values = np.array(tokens, dtype=np.float64).reshape(len(numbered), ncols)
-    except ValueError:
-        for lineno, ln in numbered:
-            for col, tok in enumerate(ln.split()):
-                try:
-                    float(tok)
-                except ValueError:
-                    raise InputError(path, lineno, FIELDS[col], f"not a number: {tok!r}") from None
-        raise  # pragma: no cover - numpy and float() disagree
-    bad = ~np.isfinite(values)
-    if bad.any():
-        row, col = map(int, np.argwhere(bad)[0])
-        raise InputError(path, numbered[row][0], FIELDS[col], f"not finite: {values[row, col]}")
+        rows.append((lineno, parts))
+    values = numeric_rows(path, rows, FIELDS)  # [R, ncols]
     frame, obj, typ = values[:, 0], values[:, 1], values[:, 2]
     for col, arr in ((0, frame), (1, obj), (2, typ)):
         frac = arr != np.round(arr)

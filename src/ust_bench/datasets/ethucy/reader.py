@@ -27,7 +27,7 @@ from ust_bench.data.files import discover_files
 from ust_bench.data.windows import Recording
 from ust_bench.datasets.ethucy.sequences import grid, window_recordings
 from ust_bench.datasets.ethucy.spec import TEST_FILES
-from ust_bench.errors import InputError, first_duplicate
+from ust_bench.errors import InputError, first_duplicate, numeric_rows
 
 FIELDS: Final[tuple[str, ...]] = ("frame", "ped", "x", "y")
 
@@ -56,20 +56,7 @@ def parse_file(path: Source) -> np.ndarray:
         if len(parts) != len(FIELDS):
             raise InputError(path, lineno, None, f"expected 4 fields ({' '.join(FIELDS)}), got {len(parts)}")
     lines = np.array([n for n, _ in numbered], dtype=np.int64)  # [R] 1-based line numbers
-    try:
-        values = np.array([parts for _, parts in numbered], dtype=np.float64)  # [R, 4]
-    except ValueError:
-        for lineno, parts in numbered:
-            for col, tok in enumerate(parts):
-                try:
-                    float(tok)
-                except ValueError:
-                    raise InputError(path, lineno, FIELDS[col], f"not a number: {tok!r}") from None
-        raise  # pragma: no cover - numpy and float() disagree
-    bad = ~np.isfinite(values)
-    if bad.any():
-        row, col = (int(v) for v in np.argwhere(bad)[0])
-        raise InputError(path, int(lines[row]), FIELDS[col], f"not finite: {values[row, col]}")
+    values = numeric_rows(path, numbered, FIELDS)  # [R, 4]
     for col in (0, 1):
         frac = values[:, col] != np.round(values[:, col])
         if frac.any():
