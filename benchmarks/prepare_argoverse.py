@@ -56,8 +56,12 @@ from ust_bench.data.datamodule import PointSetDataModule
 from ust_bench.data.pool import default_workers, ordered_map
 from ust_bench.data.windows import WindowParams, window_recording
 from ust_bench.datasets import DATASETS
-from ust_bench.datasets.argoverse.maps import candidate_centerlines, read_av2_map
-from ust_bench.datasets.argoverse.reader import ARGOVERSE1, SkipRecording, read_av1_csv, read_av2_scenario
+from ust_bench.datasets.argoverse.av1 import read_av1_csv
+from ust_bench.datasets.argoverse.av2 import read_av2_scenario
+from ust_bench.datasets.argoverse.av2_map import read_av2_map
+from ust_bench.datasets.argoverse.candidates import candidate_centerlines
+from ust_bench.datasets.argoverse.spec import ARGOVERSE1
+from ust_bench.errors import SkipRecording
 from ust_bench.paths import real_data_root
 
 DATA = real_data_root()

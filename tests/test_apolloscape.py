@@ -15,10 +15,10 @@ import pyarrow.parquet as pq
 import pytest
 
 from ust_bench.data.shards import MANIFEST, ROW_GROUP, prepare, read_split
-from ust_bench.data.spec import METRIC_CLASSES, AgentType
+from ust_bench.data.spec import AgentType
 from ust_bench.data.windows import WindowParams, window_recording
 from ust_bench.datasets.apolloscape import reader as apolloscape
-from ust_bench.datasets.apolloscape.spec import APOLLOSCAPE
+from ust_bench.datasets.apolloscape.spec import APOLLOSCAPE, METRIC_CLASSES
 from ust_bench.errors import InputError
 
 GOOD = [
@@ -58,7 +58,11 @@ BAD: list[tuple[str, list[str], int | None, str | None, str]] = [
     ("neg_inf", ["10 1 1 -inf 2.0 0.5 4.0 2.0 1.5 0.1"], 1, "position_x", "not finite"),
     ("unknown_type", [GOOD[0], "10 2 7 3.0 4.0 0.5 0.5 0.5 1.7 0.0"], 2, "object_type", "unknown type code 7"),
     ("type_zero", [GOOD[0], GOOD[1], "11 2 0 3.0 4.0 0.5 0.5 0.5 1.7 0.0"], 3, "object_type", "unknown type code 0"),
-    ("fractional_frame", ["10.5 1 1 1.0 2.0 0.5 4.0 2.0 1.5 0.1"], 1, "frame_id", "integer"),
+    ("fractional_frame", ["10.5 1 1 1.0 2.0 0.5 4.0 2.0 1.5 0.1"], 1, "frame_id", "integer, got 10.5"),
+    ("negative_frame", [GOOD[0], "-3 1 1 1.0 2.0 0.5 4.0 2.0 1.5 0.1"], 2, "frame_id", "id from 0"),
+    ("huge_object_id", [GOOD[0], "10 1e34 1 1.0 2.0 0.5 4.0 2.0 1.5 0.1"], 2, "object_id", "got 1e+34"),
+    # a damaged frame id far from the others ("206" -> "2e6") would make the windowing's grid two million frames long
+    ("far_frame", [*GOOD, "2e6 1 1 1.0 2.0 0.5 4.0 2.0 1.5 0.1"], 4, "frame_id", "frame_id 2000000.0 makes one"),
     ("empty", [], None, None, "empty"),
     ("blank_only", ["", "  "], None, None, "empty"),
     ("duplicate", [*GOOD, "10 1 1 9.0 9.0 0.5 4.0 2.0 1.5 0.1"], 4, "object_id", "duplicate"),
@@ -79,6 +83,27 @@ def test_bad_input_names_file_line_field(
     assert text.startswith(str(path) + (f":{line}" if line else ""))
     if field:
         assert f"[{field}]" in text
+
+
+def test_messages_show_values_without_python_reprs(tmp_path: Path) -> None:
+    """Values are shown as the file has them: a number plainly, a token in double quotes, junk escaped and cut."""
+    junk = "1.0\x1b" + "\xe9" * 60
+    for bad, shown in (("211.5", "got 211.5"), (junk, '"1.0\\u001b' + "\xe9" * 36 + '\u2026"')):
+        path = write(tmp_path / "r.txt", [f"{bad} 1 1 1.0 2.0 0.5 4.0 2.0 1.5 0.1"])
+        with pytest.raises(InputError) as info:
+            apolloscape.parse_file(path)
+        text = str(info.value)
+        assert shown in text and "np." not in text and "'" not in text and len(text.splitlines()) == 1, text
+
+
+def test_a_test_sequence_spanning_too_many_frames_is_refused(tmp_path: Path) -> None:
+    rows = [f"{f} 1 1 {f}.0 2.0 0.5 4.0 2.0 1.5 0.1" for f in (200, 201, 202, 203, 204)] + [
+        "99999 1 1 9.0 2.0 0.5 4.0 2.0 1.5 0.1"  # frame 205, damaged: the sequence would span 99,800 frames
+    ]
+    path = write(tmp_path / "prediction_test.txt", rows)
+    with pytest.raises(InputError, match="more than 10,000") as info:
+        apolloscape.read(path)
+    assert info.value.line == 6 and info.value.field == "frame_id"
 
 
 def test_duplicate_names_both_lines(tmp_path: Path) -> None:

@@ -18,7 +18,8 @@ from ust_bench.data.datamodule import PointSetDataModule
 from ust_bench.data.files import discover_files
 from ust_bench.datasets import DATASETS
 from ust_bench.datasets.apolloscape import reader as apolloscape
-from ust_bench.datasets.argoverse.reader import discover_av1, read_av1_csv
+from ust_bench.datasets.argoverse.av1 import read_av1_csv
+from ust_bench.datasets.argoverse.reader import discover_av1
 from ust_bench.datasets.ngsim.synthetic import write_ngsim
 from ust_bench.errors import InputError
 
@@ -123,7 +124,7 @@ def test_a_bad_member_is_named_archive_member_line_and_field(tmp_path: Path, suf
     archive = pack(seqs, tmp_path / f"seqs{suffix}")
     with pytest.raises(InputError) as err:
         _prepare("argoverse", archive, tmp_path / "cache", workers=workers)
-    assert str(err.value) == f"{archive}!seqs/2.csv:5 [X]: not a number: 'abc'"
+    assert str(err.value) == f'{archive}!seqs/2.csv:5 [X]: not a number: "abc"'
     assert not list((tmp_path / "cache").rglob("*.parquet"))  # nothing that looks prepared
 
 

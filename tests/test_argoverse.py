@@ -15,17 +15,11 @@ import pytest
 from conftest import require_path as _require
 from ust_bench.data.spec import AgentType
 from ust_bench.data.windows import Recording, WindowParams, window_recording
-from ust_bench.datasets.argoverse.reader import (
-    AV2_OBJECT_TYPES,
-    SkipRecording,
-    av2_map_path,
-    read_av1,
-    read_av1_csv,
-    read_av1_many,
-    read_av2_scenario,
-)
+from ust_bench.datasets.argoverse.av1 import read_av1_csv
+from ust_bench.datasets.argoverse.av2 import AV2_OBJECT_TYPES, av2_map_path, read_av2_scenario
+from ust_bench.datasets.argoverse.reader import read_av1, read_av1_many
 from ust_bench.datasets.argoverse.spec import ARGOVERSE1, ARGOVERSE2, AV2_TYPE_MAP
-from ust_bench.errors import InputError
+from ust_bench.errors import InputError, SkipRecording
 from ust_bench.paths import real_data_root
 
 DATA = real_data_root()
@@ -192,6 +186,8 @@ BAD_AV1 = [
     ("duplicate row", 102, "TRACK_ID", "duplicate"),
     ("unknown OBJECT_TYPE", 6, "OBJECT_TYPE", "unknown value"),
     ("two cities", 6, "CITY_NAME", "several cities"),
+    ("unknown city", 2, "CITY_NAME", 'unknown city "NYC"; expected MIA or PIT'),
+    ("blank line, then NaN X", 7, "X", "NaN"),  # Arrow skips the blank line 6; the line named is the file's
     ("two AGENT tracks", 7, "OBJECT_TYPE", "several tracks"),
     ("short row", 6, None, "fields"),
     ("empty file", None, None, "empty file"),
@@ -220,6 +216,11 @@ def _bad_av1(tmp_path: Path, case: str, name: str = "7.csv") -> Path:
         lines[j] = _replace_field(lines[j], "OBJECT_TYPE", "CAR")
     elif case == "two cities":
         lines[j] = _replace_field(lines[j], "CITY_NAME", "MIA")
+    elif case == "unknown city":
+        lines = [_replace_field(ln, "CITY_NAME", "NYC") for ln in lines]
+    elif case == "blank line, then NaN X":
+        lines[j] = _replace_field(lines[j], "X", "nan")
+        lines.insert(j, "")
     elif case == "two AGENT tracks":
         assert ",OTHERS," in lines[j + 1]  # data row 5, line 7
         lines[j + 1] = _replace_field(lines[j + 1], "OBJECT_TYPE", "AGENT")
@@ -408,6 +409,8 @@ def test_av2_fixture_and_skip(tmp_path: Path) -> None:
         ("duplicate", 5, "track_id", "duplicate"),
         ("unknown type", 5, "object_type", "unknown value"),
         ("two scenarios", 5, "scenario_id", "differs"),
+        ("timestep past the scenario", 5, "timestep", "timestep 5000 is past the scenario's 110 steps"),
+        ("map_id not an integer", 1, "map_id", 'expected an integer, got "abc"'),
         ("empty", None, None, "no rows"),
         ("not parquet", None, None, "not a readable parquet"),
     ],
@@ -436,6 +439,10 @@ def test_av2_bad_input_names_file_row_and_field(
         t = _set(t, "object_type", r, "spaceship")
     elif case == "two scenarios":
         t = _set(t, "scenario_id", r, "other")
+    elif case == "timestep past the scenario":  # a damaged timestep would make the windowing's grid that long
+        t = _set(t, "timestep", r, 5000)
+    elif case == "map_id not an integer":
+        t = t.append_column("map_id", pa.array(["abc"] * t.num_rows))
     elif case == "empty":
         t = t.slice(0, 0)
     p = tmp_path / "scenario_abc.parquet"
@@ -488,7 +495,7 @@ def test_batch_reading_prepares_the_same_shards_as_one_by_one(tmp_path: Path) ->
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_timestamp_ranks_equal_np_unique(seed: int) -> None:
-    from ust_bench.datasets.argoverse.reader import timestamp_ranks
+    from ust_bench.datasets.argoverse.av1 import timestamp_ranks
 
     rng = np.random.default_rng(seed)
     ts = np.repeat(np.cumsum(rng.uniform(0.05, 0.15, 50)), rng.integers(1, 5, 50))  # sorted, with repeats

@@ -217,7 +217,10 @@ def test_validation_cut_is_the_last_fifth_of_each_file(tmp_path: Path) -> None:
         ("0\t1\t2.0\t3.0\n10\t1\tabc\t3.0\n", 2, "x", "not a number"),
         ("0\t1\t2.0\tnan\n", 1, "y", "not finite"),
         ("0.5\t1\t2.0\t3.0\n", 1, "frame", "integer"),
-        ("0\t1.5\t2.0\t3.0\n", 1, "ped", "integer"),
+        ("0\t1.5\t2.0\t3.0\n", 1, "ped", "integer id from 0 to 2147483647, got 1.5"),
+        ("0\t1\t2.0\t3.0\n-10\t1\t2.0\t3.0\n", 2, "frame", "integer id from 0"),
+        ("0\t1e30\t2.0\t3.0\n", 1, "ped", r"got 1e\+30"),
+        ("0\t1\t2.0\t3.0\n10\t1\t2.\xff0\t3.0\n", 2, None, "not UTF-8 text"),
         ("0\t1\t2.0\t3.0\n0\t2\t2.0\t3.0\n0\t1\t2.5\t3.0\n", 3, "ped", "appears twice"),
     ],
 )
@@ -225,7 +228,7 @@ def test_bad_input_names_file_line_and_field(
     tmp_path: Path, text: str, line: int | None, field: str | None, what: str
 ) -> None:
     path = tmp_path / "bad.txt"
-    path.write_text(text)
+    path.write_bytes(text.encode("latin-1"))
     with pytest.raises(InputError, match=what) as exc:
         reader.parse_file(path)
     assert exc.value.path == path and exc.value.line == line and exc.value.field == field

@@ -9,18 +9,12 @@ import numpy as np
 import pytest
 
 from conftest import require_path as _require
-from ust_bench.datasets.argoverse.maps import (
-    LaneMap,
-    LaneSegment,
-    av1_vector_map_name,
-    candidate_centerlines,
-    candidate_lanes,
-    read_av1_vector_map,
-    read_av2_map,
-    read_lane_map,
-    write_av1_vector_map,
-)
-from ust_bench.datasets.argoverse.reader import read_av2_scenario
+from ust_bench.datasets.argoverse.av1_map import av1_vector_map_name, read_av1_vector_map, write_av1_vector_map
+from ust_bench.datasets.argoverse.av2 import read_av2_scenario
+from ust_bench.datasets.argoverse.av2_map import read_av2_map
+from ust_bench.datasets.argoverse.candidates import candidate_centerlines, candidate_lanes
+from ust_bench.datasets.argoverse.lanes import LaneMap, LaneSegment
+from ust_bench.datasets.argoverse.maps import read_lane_map
 from ust_bench.errors import InputError
 from ust_bench.geometry import polyline_length, to_frenet
 from ust_bench.paths import real_data_root
@@ -119,6 +113,19 @@ AV1_XML = """<?xml version="1.0" encoding="UTF-8"?>
 """
 
 
+def test_a_far_off_point_leaves_the_index_small_and_the_answers_exact() -> None:
+    """A damaged map's point 1e30 m away (or non-finite) is not listed in grid cells but checked at every query."""
+    near = np.stack([np.linspace(0.0, 50.0, 11), np.zeros(11)], axis=-1)
+    far = np.array([[0.0, 5.0], [1e30, 5.0]])
+    lanes = {1: LaneSegment(1, near), 2: LaneSegment(2, far), 3: LaneSegment(3, np.array([[0.0, -4.0], [2e9, -4.0]]))}
+    m = LaneMap(lanes)
+    assert len(m._keys) < 100  # the far segments are not listed cell by cell
+    ids, dist = m.lane_distances(np.array([10.0, 1.0]), 6.0)
+    assert ids.tolist() == [1, 2, 3] and np.allclose(dist, [1.0, 4.0, 5.0])
+    assert m.lanes_near(np.array([1e30, 5.0]), 1.0) == [2]  # a query out of the grid's range
+    assert m.lanes_near(np.array([25.0, 0.0]), 1e12) == [1, 3, 2]  # a radius wider than the map: 0, 4 and 5 m
+
+
 def test_av1_vector_map_hand_written(tmp_path: Path) -> None:
     path = tmp_path / "pruned_argoverse_PIT_10314_vector_map.xml"
     path.write_text(AV1_XML)
@@ -170,7 +177,7 @@ WAY3 = '<way lane_id="9604855">'
             '<tag k="turn_direction" v="UP" />',
             None,
             "tag turn_direction",
-            "expected one of",
+            "expected NONE, LEFT or RIGHT",
         ),
         (
             '<tag k="l_neighbor_id" v="9604855" />',
@@ -208,7 +215,12 @@ def test_av1_vector_map_bad_input(
         ("short", None, "lane_segments.{id}.centerline", "at least 2"),
         ("successors", None, "lane_segments.{id}.successors", "lane id"),
         ("missing", None, "lane_segments.{id}.is_intersection", "missing field"),
-        ("lane type", None, "lane_segments.{id}.lane_type", "unknown lane type"),
+        ("lane type", None, "lane_segments.{id}.lane_type", 'unknown lane type "TRAM"; expected VEHICLE, BIKE or BUS'),
+        ("infinite id", None, "lane_segments.{id}.successors", "expected a lane id, got inf"),
+        ("fractional id", None, "lane_segments.{id}.id", "expected a lane id, got 1.5"),
+        ("huge id", None, "lane_segments.{id}.id", "beyond int64"),
+        ("duplicate id", None, "lane_segments.{id}.id", "duplicate lane id"),
+        ("not UTF-8", 1, None, "not UTF-8 text"),
     ],
 )
 def test_av2_map_bad_input(tmp_path: Path, edit: str, line: int | None, field: str | None, message: str) -> None:
@@ -229,8 +241,19 @@ def test_av2_map_bad_input(tmp_path: Path, edit: str, line: int | None, field: s
         del lane["is_intersection"]
     elif edit == "lane type":
         lane["lane_type"] = "TRAM"
+    elif edit == "infinite id":
+        lane["successors"] = [float("inf")]  # JSON's Infinity, which Python's json reads
+    elif edit == "fractional id":
+        lane["id"] = 1.5
+    elif edit == "huge id":
+        lane["id"] = 2**70
+    elif edit == "duplicate id":
+        key = list(doc["lane_segments"])[1]  # the second lane takes the first one's id
+        doc["lane_segments"][key]["id"] = lane["id"]
     path = tmp_path / "log_map_archive_x.json"
     path.write_text("{" if edit == "syntax" else json.dumps(doc))
+    if edit == "not UTF-8":
+        path.write_bytes(b'{"lane_segments": {"1\xff": {}}}')
     with pytest.raises(InputError, match=message) as exc:
         read_av2_map(path)
     assert exc.value.line == line and exc.value.field == (field.format(id=key) if field else None)

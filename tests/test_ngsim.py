@@ -128,7 +128,7 @@ def test_dataset_ids() -> None:
     assert ids[Path("/raw/aa.txt")] == 7 and ids[Path("/raw/zz.txt")] == 8
     official = [Path(f"/dl/{name}.txt") for name in OFFICIAL_NAMES]  # NGSIM's own names, same ids
     assert [dataset_ids(official)[p] for p in official] == [1, 2, 3, 4, 5, 6]
-    with pytest.raises(InputError, match="is protocol file 'us101-0750-0805' again"):
+    with pytest.raises(InputError, match='is protocol file "us101-0750-0805" again'):
         dataset_ids([Path("/raw/us101-0750-0805.txt"), Path("/dl/trajectories-0750am-0805am.txt")])
 
 
@@ -207,7 +207,7 @@ def test_bad_input_errors(tmp_path: Path) -> None:
     _expect_error(case("inf.txt", "\n".join([" ".join(bad)])), 1, "Space_Headway", "not a finite")
     bad = lines[0].split()
     bad[0] = "1.5"
-    _expect_error(case("frac.txt", " ".join(bad)), 1, "Vehicle_ID", "integer vehicle id")
+    _expect_error(case("frac.txt", " ".join(bad)), 1, "Vehicle_ID", "integer vehicle id, found 1.5")
     bad = lines[0].split()
     bad[10] = "4"
     _expect_error(case("cls.txt", " ".join(bad)), 1, "v_Class", "truck")
@@ -553,4 +553,4 @@ def test_a_bad_line_in_a_later_block_is_numbered_alike_by_workers(small_highway:
         with pytest.raises(InputError) as err:
             read_table(bad, block_bytes=4096, workers=workers)
         messages.add(str(err.value))
-    assert messages == {f"{bad}:2000 [Local_Y]: not a number: '12,5'"}
+    assert messages == {f'{bad}:2000 [Local_Y]: not a number: "12,5"'}

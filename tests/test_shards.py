@@ -17,6 +17,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from conftest import TIMING_FIELDS, manifest_without_timing, prepared_files, write_scene
+from ust_bench.data.pool import can_fork
 from ust_bench.data.schema import NUM_POINT_FIELDS, POINT_FIELDS, SCHEMA_VERSION, sample_schema
 from ust_bench.data.shards import (
     MANIFEST,
@@ -378,7 +379,7 @@ def test_a_bad_file_fails_alike_with_workers(many_raw: Path, tmp_path: Path) -> 
             prepare(APOLLOSCAPE, apolloscape.read, splits_of(many_raw), tmp_path / "c", WindowParams(), workers=workers)
         messages.append(str(err.value))
         assert list((tmp_path / "c").rglob("*")) == []  # nothing left behind
-    assert messages[0] == messages[1] == f"{bad}:4 [position_x]: not a number: 'nan?'"
+    assert messages[0] == messages[1] == f'{bad}:4 [position_x]: not a number: "nan?"'
 
 
 _STAGER = """
@@ -415,3 +416,39 @@ def test_staging_left_by_a_killed_prepare_is_swept_but_a_live_one_is_kept(raw_di
     assert not stale.exists() and not old.exists()
     assert live.is_dir()  # its pid is alive: never touched
     assert sorted(p.name for p in final.parent.iterdir()) == sorted([final.name, live.name])
+
+
+_FAILING_POOL = """
+import sys
+from ust_bench.data.pool import ordered_map
+
+def work(context, item):
+    if item == 3:
+        raise ValueError("bad item")
+    return b"x" * (1 << 20)  # results big enough that a worker is often still writing one when item 3 fails
+
+for attempt in range(int(sys.argv[1])):
+    try:
+        list(ordered_map(work, range(40), workers=2))
+    except ValueError:
+        pass
+    else:
+        raise SystemExit("no error")
+print("ok")
+"""
+
+
+def test_a_failing_item_never_hangs_the_pool() -> None:
+    """The first failing item ends the run with its error, however busy the other workers are.
+
+    Fails on a pool that terminates its workers at once (``Pool.terminate`` in ``Pool.__exit__``): a worker killed
+    while it writes its result keeps the result queue's lock, and ``terminate`` then waits forever (the fuzz tests of
+    ``prepare`` hung that way now and then). Before the fix this script hung within ten attempts.
+    """
+    import subprocess
+    import sys
+
+    if not can_fork():
+        pytest.skip("no fork: the work runs in this process")
+    done = subprocess.run([sys.executable, "-c", _FAILING_POOL, "30"], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0 and done.stdout.strip() == "ok", done.stderr

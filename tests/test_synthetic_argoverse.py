@@ -12,14 +12,11 @@ import pytest
 
 from ust_bench.data.datamodule import PointSetDataModule
 from ust_bench.datasets import DATASETS
-from ust_bench.datasets.argoverse.maps import (
-    LaneMap,
-    av1_vector_map_name,
-    candidate_centerlines,
-    read_av1_vector_map,
-    read_av2_map,
-)
-from ust_bench.datasets.argoverse.reader import read_av1_csv
+from ust_bench.datasets.argoverse.av1 import read_av1_csv
+from ust_bench.datasets.argoverse.av1_map import av1_vector_map_name, read_av1_vector_map
+from ust_bench.datasets.argoverse.av2_map import read_av2_map
+from ust_bench.datasets.argoverse.candidates import candidate_centerlines
+from ust_bench.datasets.argoverse.lanes import LaneMap
 from ust_bench.datasets.argoverse.spec import ARGOVERSE1
 from ust_bench.datasets.argoverse.synthetic import (
     AV_TRACK_ID,

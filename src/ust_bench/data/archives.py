@@ -56,7 +56,8 @@ SEP: Final[str] = "!"
 #: Bytes of members :func:`prefetch` may hold that a compressed tar stores before the one asked for (an archive whose
 #: physical order is not name order); beyond it the stream restarts instead, so memory stays bounded.
 PREFETCH_BUDGET: Final[int] = 256 << 20
-#: What reading a damaged archive raises (beside OSError, which also means "no such file").
+#: What reading a damaged archive raises (a FileNotFoundError, an OSError, is told apart where it means "no such
+#: file"; an InputError, a ValueError, is a reader's own and passes through).
 _ARCHIVE_ERRORS: Final[tuple[type[BaseException], ...]] = (
     zipfile.BadZipFile,
     tarfile.TarError,
@@ -64,7 +65,24 @@ _ARCHIVE_ERRORS: Final[tuple[type[BaseException], ...]] = (
     lzma.LZMAError,
     EOFError,
     ValueError,  # bz2 and truncated-stream errors
+    OSError,  # a damaged zip's offsets: seeking before the start of the file
+    RuntimeError,  # a damaged zip's flags: "encrypted, password required", or an unknown compression method
+    OverflowError,  # a damaged header's sizes or offsets beyond what a seek takes
 )
+
+
+def _reason(exc: BaseException) -> str:
+    """What a library's exception says, without Python's decorations (``[Errno 22] ...``)."""
+    if isinstance(exc, OSError) and exc.strerror:
+        return exc.strerror
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
+def _member_error(src: ArchiveMember, exc: BaseException) -> InputError:
+    """A damaged member or archive while reading ``src``: the reader's own error passes through unchanged."""
+    if isinstance(exc, InputError):
+        return exc
+    return InputError(src, None, None, f"cannot read the archive member: {_reason(exc)}")
 
 
 def archive_suffix(path: str | os.PathLike[str]) -> str | None:
@@ -186,7 +204,7 @@ class _Listing:
 
 
 def _unreadable(archive: Path, exc: BaseException) -> InputError:
-    return InputError(archive, None, None, f"not a readable {archive_suffix(archive) or ''} archive: {exc}")
+    return InputError(archive, None, None, f"not a readable {archive_suffix(archive) or ''} archive: {_reason(exc)}")
 
 
 @lru_cache(maxsize=8)
@@ -214,7 +232,7 @@ def _list(archive: str, size: int, mtime_ns: int) -> _Listing:
                     ordinal += 1
     except FileNotFoundError:
         raise InputError(path, None, None, "no such file") from None
-    except (OSError, *_ARCHIVE_ERRORS) as exc:
+    except _ARCHIVE_ERRORS as exc:
         raise _unreadable(path, exc) from None
     by_name = {m.member: m for m in members}  # a tar may hold a name twice: the later entry wins, as on extraction
     if len(by_name) < len(members):
@@ -381,8 +399,8 @@ def open_source(src: Source) -> Iterator[IO[bytes]]:
             fh = h.current()
         with fh:
             yield fh
-    except _ARCHIVE_ERRORS as exc:
-        raise InputError(src, None, None, f"cannot read the archive member: {exc}") from None
+    except _ARCHIVE_ERRORS as exc:  # InputError too: a ValueError, passed through as it is
+        raise _member_error(src, exc) from None
 
 
 def read_bytes(src: Source) -> bytes:
@@ -401,7 +419,7 @@ def read_bytes(src: Source) -> bytes:
         try:
             return fh.read()
         except _ARCHIVE_ERRORS as exc:
-            raise InputError(src, None, None, f"cannot read the archive member: {exc}") from None
+            raise _member_error(src, exc) from None
 
 
 def prefetch(sources: Iterable[Source], *, budget: int = PREFETCH_BUDGET) -> Iterator[Source]:
@@ -456,7 +474,7 @@ def prefetch(sources: Iterable[Source], *, budget: int = PREFETCH_BUDGET) -> Ite
                     cur.seek(where)
                     data = cur.current().read()
                 except _ARCHIVE_ERRORS as exc:
-                    raise InputError(s, None, None, f"cannot read the archive member: {exc}") from None
+                    raise _member_error(s, exc) from None
                 if counts[where]:  # the same member asked for again later
                     held[key] = data
                     held_bytes += len(data)

@@ -111,8 +111,10 @@ def ordered_map(
         window: chunks submitted ahead; default ``WINDOW_PER_WORKER * workers``.
 
     Yields:
-        The results in item order. An exception raised by ``fn`` is re-raised here when its item's turn comes (the
-        pool is then terminated), so the first failing item in order fails the run, as it would serially.
+        The results in item order. An exception raised by ``fn`` is re-raised here when its item's turn comes, so
+        the first failing item in order fails the run, as it would serially. Then, and whenever the caller stops
+        early or the items raise, the chunks in flight are let finish and the pool is closed (:func:`_wind_down`);
+        only a ``KeyboardInterrupt`` terminates the workers at once.
     """
     if workers <= 1 or not can_fork() or mp.current_process().daemon:  # a daemonic process may not have children
         for item in items:
@@ -122,13 +124,34 @@ def ordered_map(
     ctx = mp.get_context("fork")
     with ctx.Pool(workers, initializer=_init, initargs=(fn, context)) as pool:
         pending: deque[Any] = deque()
-        tasks = chunks(items, max(1, chunk))
-        for task in islice(tasks, window):
-            pending.append(pool.apply_async(_run_chunk, (task,)))
-        while pending:
-            results = pending.popleft().get()
-            if isinstance(results, _Raised):
-                raise results.exc
-            for task in islice(tasks, 1):
+        try:
+            tasks = chunks(items, max(1, chunk))
+            for task in islice(tasks, window):
                 pending.append(pool.apply_async(_run_chunk, (task,)))
-            yield from results
+            while pending:
+                results = pending.popleft().get()
+                if isinstance(results, _Raised):
+                    raise results.exc
+                for task in islice(tasks, 1):
+                    pending.append(pool.apply_async(_run_chunk, (task,)))
+                yield from results
+        except KeyboardInterrupt:
+            raise  # leaving the with-block terminates the workers
+        except BaseException:  # a failing item, the items' own error, or the caller closing this generator
+            _wind_down(pool, pending)
+            raise
+
+
+def _wind_down(pool: Any, pending: deque[Any]) -> None:
+    """Let the chunks in flight finish (their results are dropped), then close the pool and wait for its workers.
+
+    ``Pool.terminate`` is not safe while a worker is busy: a worker killed while it writes its result to the result
+    queue never releases that queue's lock, and the pool's task thread, which puts its own sentinel on the same
+    queue, then waits for it forever, and so does ``terminate`` (seen on bad input: a prepare that hangs instead of
+    failing). Finished workers hold no lock, so the ``terminate`` that leaving the pool's with-block calls is safe.
+    At most ``window`` chunks are in flight, so this costs at most their work.
+    """
+    for result in pending:
+        result.wait()
+    pool.close()
+    pool.join()

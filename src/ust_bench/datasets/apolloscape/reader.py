@@ -23,7 +23,7 @@ from ust_bench.data.archives import ArchiveMember, Source, as_source, read_bytes
 from ust_bench.data.files import discover_files, file_level_split
 from ust_bench.data.windows import Recording
 from ust_bench.datasets.apolloscape.spec import APOLLOSCAPE
-from ust_bench.errors import InputError, first_duplicate, numeric_rows
+from ust_bench.errors import InputError, first_duplicate, numeric_rows, one_of, shown
 
 FIELDS: Final[tuple[str, ...]] = (
     "frame_id",
@@ -39,6 +39,13 @@ FIELDS: Final[tuple[str, ...]] = (
 )
 #: Column counts accepted: the 10-field train/test format and the 5-field leaderboard format.
 ACCEPTED_COLUMNS: Final[tuple[int, ...]] = (10, 5)
+#: Ids (frame_id, object_id) are integers in [0, MAX_ID]: int32, as the official files' are, so keys built from them
+#: never overflow.
+MAX_ID: Final[int] = 2**31 - 1
+#: Frames one recording may span (first to last id): a training file is about a minute (at most 119 frames in the
+#: real set) and a test sequence 6 frames, so 10,000 (83 min at 2 Hz) is generous; a damaged frame id far away would
+#: otherwise make the windowing's dense (track, frame) grid that long.
+MAX_FRAME_SPAN: Final[int] = 10_000
 
 
 def parse_file(path: Path | ArchiveMember) -> np.ndarray:
@@ -51,9 +58,15 @@ def parse_file(path: Path | ArchiveMember) -> np.ndarray:
         [R, 5] float64 array of ``frame_id, object_id, object_type, x, y``, in file order.
 
     Raises:
-        InputError: on an empty file, a wrong column count, a non-numeric/NaN/inf field, an unknown type code or a
-            duplicate (frame_id, object_id) row; the message names the file, line and field.
+        InputError: on an empty file, a wrong column count, a non-numeric/NaN/inf field, an id that is not an
+            integer in [0, :data:`MAX_ID`], an unknown type code or a duplicate (frame_id, object_id) row; the message
+            names the file, line and field.
     """
+    return _parse(path)[0]
+
+
+def _parse(path: Path | ArchiveMember) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`parse_file`'s rows [R, 5] and the 1-based line of each [R]."""
     path = as_source(path)
     text = read_bytes(path).decode("utf-8", errors="replace")
     lines = text.splitlines()
@@ -80,7 +93,14 @@ def parse_file(path: Path | ArchiveMember) -> np.ndarray:
         frac = arr != np.round(arr)
         if frac.any():
             row = int(np.argmax(frac))
-            raise InputError(path, numbered[row][0], FIELDS[col], f"expected an integer, got {arr[row]}")
+            raise InputError(path, numbered[row][0], FIELDS[col], f"expected an integer, got {shown(arr[row])}")
+    for col, arr in ((0, frame), (1, obj)):
+        out = (arr < 0) | (arr > MAX_ID)
+        if out.any():
+            row = int(np.argmax(out))
+            raise InputError(
+                path, numbered[row][0], FIELDS[col], f"expected an id from 0 to {MAX_ID}, got {shown(arr[row])}"
+            )
     known = np.isin(typ, np.array(sorted(APOLLOSCAPE.type_map)))
     if not known.all():
         row = int(np.argmin(known))
@@ -88,7 +108,7 @@ def parse_file(path: Path | ArchiveMember) -> np.ndarray:
             path,
             numbered[row][0],
             "object_type",
-            f"unknown type code {int(typ[row])}; valid: {sorted(APOLLOSCAPE.type_map)}",
+            f"unknown type code {shown(typ[row])}; expected {one_of(sorted(APOLLOSCAPE.type_map))}",
         )
     dup = first_duplicate(frame.astype(np.int64) * (1 << 32) + obj.astype(np.int64))
     if dup is not None:
@@ -100,7 +120,25 @@ def parse_file(path: Path | ArchiveMember) -> np.ndarray:
             f"duplicate (frame_id, object_id) = ({int(frame[second])}, {int(obj[second])}), first on line "
             f"{numbered[first][0]}",
         )
-    return values[:, [0, 1, 2, 3, 4]]
+    return values[:, [0, 1, 2, 3, 4]], np.array([n for n, _ in numbered], dtype=np.int64)
+
+
+def _check_span(path: Source, rows: np.ndarray, lines: np.ndarray) -> None:
+    """Refuse rows [R, 5] of one recording whose frame ids span more than :data:`MAX_FRAME_SPAN` frames, naming the
+    line of the id farther from the median (the likely damaged one)."""
+    frame = rows[:, 0]
+    lo, hi = float(frame.min()), float(frame.max())
+    if hi - lo < MAX_FRAME_SPAN:
+        return
+    mid = float(np.median(frame))
+    row = int(np.argmax(frame) if hi - mid >= mid - lo else np.argmin(frame))
+    raise InputError(
+        path,
+        int(lines[row]),
+        "frame_id",
+        f"frame_id {shown(frame[row])} makes one recording span frames {int(lo)} to {int(hi)}, more than "
+        f"{MAX_FRAME_SPAN:,} (a damaged frame id?)",
+    )
 
 
 def _recording(name: str, path: Source, rows: np.ndarray, anchors: np.ndarray | None = None) -> Recording:
@@ -118,18 +156,29 @@ def _recording(name: str, path: Source, rows: np.ndarray, anchors: np.ndarray | 
 
 
 def read_train_file(path: Source) -> list[Recording]:
-    """Read one training file (one recording of about a minute) for sliding-window samples."""
+    """Read one training file (one recording of about a minute) for sliding-window samples.
+
+    Raises:
+        InputError: as :func:`parse_file`, or frame ids spanning more than :data:`MAX_FRAME_SPAN` frames.
+    """
     path = as_source(path)
-    return [_recording(path.stem, path, parse_file(path))]
+    rows, lines = _parse(path)
+    _check_span(path, rows, lines)
+    return [_recording(path.stem, path, rows)]
 
 
 def test_sequences(rows: np.ndarray) -> list[np.ndarray]:
     """Split test-format rows into sequences of ``hist_steps`` consecutive distinct frame ids (file order)."""
+    return [rows[a:b] for a, b in _sequence_bounds(rows)]
+
+
+def _sequence_bounds(rows: np.ndarray) -> list[tuple[int, int]]:
+    """(first row, end row) of each test sequence of :func:`test_sequences`."""
     frame = rows[:, 0]
     starts = np.flatnonzero(np.r_[True, frame[1:] != frame[:-1]])  # first row of each contiguous frame run
     th = APOLLOSCAPE.hist_steps
-    bounds = list(starts[::th]) + [len(rows)]
-    return [rows[bounds[i] : bounds[i + 1]] for i in range(len(bounds) - 1)]
+    bounds = [int(b) for b in starts[::th]] + [len(rows)]
+    return list(zip(bounds[:-1], bounds[1:], strict=True))
 
 
 def read_test_file(path: Source) -> list[Recording]:
@@ -140,11 +189,15 @@ def read_test_file(path: Source) -> list[Recording]:
     whose last frame holds only type-5 objects (5 of the 415 real ones) would otherwise lack.
 
     Raises:
-        InputError: when the number of frames is not a multiple of 6.
+        InputError: as :func:`parse_file`, when the number of frames is not a multiple of 6, or a sequence's frame
+            ids span more than :data:`MAX_FRAME_SPAN` frames.
     """
     path = as_source(path)
-    rows = parse_file(path)
-    seqs = test_sequences(rows)
+    rows, lines = _parse(path)
+    seqs = []
+    for a, b in _sequence_bounds(rows):
+        _check_span(path, rows[a:b], lines[a:b])
+        seqs.append(rows[a:b])
     th = APOLLOSCAPE.hist_steps
     n_frames = int(np.count_nonzero(np.r_[True, rows[1:, 0] != rows[:-1, 0]]))
     if n_frames % th:

@@ -3,8 +3,9 @@ or focal (AV2) track as target, candidate centerlines from the lane maps.
 
 Everything that knows Argoverse's formats lives in this folder: ``reader.py`` (AV1 CSVs, AV2 scenario parquet),
 ``maps.py`` (AV1 vector-map XML, AV2 log-map JSON, the candidate search), ``centerlines.py`` (the lane-table rows),
-``synthetic.py`` (the embedded default's writer) and ``leaderboard.py`` (the argoverse-api metric on prediction
-files, the submission writer and Table II). This module builds the two registry entries and imports nothing heavy.
+``synthetic.py`` (the embedded default's writer), ``leaderboard.py`` (the argoverse-api metric on prediction
+files and the submission writer) and ``spec.py`` (the datasets' facts and Table II as data). This module builds the
+two registry entries and imports nothing heavy.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from typing import Any
 
 from ust_bench.data.entry import DatasetEntry, Lazy, Leaderboard, Maps, Reader, Reproduction
 from ust_bench.data.store import POINT_SETS
-from ust_bench.datasets.argoverse.spec import ARGOVERSE1, ARGOVERSE2
+from ust_bench.datasets.argoverse.spec import ARGOVERSE1, ARGOVERSE2, PAPER_TABLE
 
 _READER = "ust_bench.datasets.argoverse.reader"
 _BOARD = "ust_bench.datasets.argoverse.leaderboard"
@@ -25,7 +26,7 @@ def _av1_map_path(rec: Any, map_dir: Path | None) -> Path | None:
     """AV1: ``pruned_argoverse_<CITY>_<id>_vector_map.xml`` under ``--map-dir``, by the sequence's city."""
     if map_dir is None or rec.map_key is None:
         return None
-    path = map_dir / Lazy("ust_bench.datasets.argoverse.maps", "av1_vector_map_name")(rec.map_key)
+    path = map_dir / Lazy("ust_bench.datasets.argoverse.av1_map", "av1_vector_map_name")(rec.map_key)
     return path if path.is_file() else None
 
 
@@ -40,7 +41,7 @@ def _score(options: dict[str, Any]) -> dict[str, Any]:
 
 
 _LEADERBOARD = Leaderboard(
-    table=Lazy(_BOARD, "argoverse_table"),
+    table=PAPER_TABLE,
     write_submission=Lazy(_BOARD, "write_submission"),
     score=_score,
     score_options=("pred", "gt"),
@@ -82,7 +83,7 @@ ENTRY_AV2 = DatasetEntry(
     spec=ARGOVERSE2,
     reader=Reader(Lazy(_READER, "discover_av2"), Lazy(_READER, "split_files"), Lazy(_READER, "read_av2")),
     store=POINT_SETS,
-    leaderboard=Leaderboard(table=Lazy(_BOARD, "argoverse_table"), write_submission=Lazy(_BOARD, "write_submission")),
+    leaderboard=Leaderboard(table=PAPER_TABLE, write_submission=Lazy(_BOARD, "write_submission")),
     maps=Maps(needs_dir=False, map_path=_av2_map_path, hook=_HOOK),
     display="Argoverse 2 motion forecasting: 10 Hz, 5 s observed, 6 s predicted, the focal track, log maps",
 )

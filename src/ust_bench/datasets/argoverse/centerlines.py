@@ -1,6 +1,6 @@
 """Argoverse's candidate centerlines per sample: the lane-table rows (:mod:`ust_bench.data.centerlines`) from a map.
 
-The candidates follow the official Argoverse baseline's approach (:func:`~ust_bench.datasets.argoverse.maps.
+The candidates follow the official Argoverse baseline's approach (:func:`~ust_bench.datasets.argoverse.candidates.
 candidate_lanes`: lanes near the last observed positions, extended along successors to cover the horizon, ranked
 by fit to the history), resampled to ``S`` points and expressed in the sample's target frame. The *oracle* is the
 training-mode candidate, ranked with history and future: the "most likely centerline" the paper trains in.
@@ -18,7 +18,9 @@ from ust_bench.data.archives import Source, source_from_label
 from ust_bench.data.centerlines import LaneParams, lane_schema
 from ust_bench.data.spec import DatasetSpec
 from ust_bench.data.windows import Recording, SampleArrays
-from ust_bench.datasets.argoverse.maps import LaneMap, candidate_lanes, read_lane_map
+from ust_bench.datasets.argoverse.candidates import candidate_lanes
+from ust_bench.datasets.argoverse.lanes import LaneMap
+from ust_bench.datasets.argoverse.maps import read_lane_map
 from ust_bench.geometry import resample_polyline
 
 

@@ -38,8 +38,7 @@ import numpy as np
 from rich.table import Table
 
 from ust_bench.atomic import atomic_open
-from ust_bench.bench.tables import fmt, latest_by_model, source
-from ust_bench.datasets.argoverse.reader import read_av1_csv
+from ust_bench.datasets.argoverse.av1 import read_av1_csv
 from ust_bench.datasets.argoverse.spec import ARGOVERSE1
 from ust_bench.errors import InputError, SkipRecording
 
@@ -312,33 +311,7 @@ def score_argoverse(
     }
 
 
-# ------------------------------------------------------------------------------------- submission and table
-#: Table II, Argoverse test set, K = 6: minADE / minFDE (m).
-ARGOVERSE_TABLE: Final[dict[str, dict[str, float]]] = {
-    "NN+map": {"min_ade": 2.28, "min_fde": 4.80},
-    "LSTM+map": {"min_ade": 2.25, "min_fde": 4.67},
-    "LSTM+social+map": {"min_ade": 2.46, "min_fde": 4.67},
-    "UST": {"min_ade": 1.47, "min_fde": 2.94},
-}
-
-
-def argoverse_table(records: list[dict[str, Any]]) -> Table:
-    """Paper Table II (published, Argoverse test, K = 6) with our measured rows below."""
-    t = Table(title="Table II - Argoverse, minimum over K = 6 (m); published rows are the paper's test set")
-    for col in ("method", "source", "minADE", "minFDE", "miss rate", "ADE (K=1)", "FDE (K=1)"):
-        t.add_column(col, justify="left" if col in ("method", "source") else "right")
-    for name, row in ARGOVERSE_TABLE.items():
-        t.add_row(name, "published: test", fmt(row["min_ade"]), fmt(row["min_fde"]), "-", "-", "-", style="dim")
-    for r in latest_by_model(records):
-        m = r.get("metrics", {})
-        t.add_row(
-            r.get("model", "?"),
-            source(r),
-            *(fmt(m.get(k)) for k in ("min_ade", "min_fde", "miss_rate", "ade", "fde")),
-        )
-    return t
-
-
+# ------------------------------------------------------------------------------------------------ submission
 def write_submission(world: np.ndarray, prob: np.ndarray, meta: Any, spec: Any, out_dir: Path) -> list[Path]:
     """The ``.npz`` of ``ust-bench score argoverse``: ``<seq_id>`` [K, Tf, 2] city frame and ``prob_<seq_id>`` [K]."""
     names = meta.column("recording").to_pylist()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Final
 
+from ust_bench.data.entry import Column, PaperTable
 from ust_bench.data.spec import AgentType, DatasetSpec
 
 #: AV1 raw type code: the CSV has no class label (OBJECT_TYPE is a role: AGENT/AV/OTHERS), so one code for all.
@@ -57,4 +58,26 @@ ARGOVERSE2: Final = DatasetSpec(
     context_range=50.0,  # m, as for Argoverse 1
     metrics=("min_ade", "min_fde", "miss_rate", "ade", "fde"),
     primary_metric="min_fde",
+)
+
+#: Table II, Argoverse test set, K = 6: minADE / minFDE (m).
+ARGOVERSE_TABLE: Final[dict[str, dict[str, float]]] = {
+    "NN+map": {"min_ade": 2.28, "min_fde": 4.80},
+    "LSTM+map": {"min_ade": 2.25, "min_fde": 4.67},
+    "LSTM+social+map": {"min_ade": 2.46, "min_fde": 4.67},
+    "UST": {"min_ade": 1.47, "min_fde": 2.94},
+}
+
+#: Table II as ``table`` shows it (Argoverse 1 and 2): the paper gives no miss rate and no top-1 errors ("-").
+PAPER_TABLE: Final = PaperTable(
+    title="Table II - Argoverse, minimum over K = 6 (m); published rows are the paper's test set",
+    columns=(
+        Column("minADE", "min_ade"),
+        Column("minFDE", "min_fde"),
+        Column("miss rate", "miss_rate"),
+        Column("ADE (K=1)", "ade"),
+        Column("FDE (K=1)", "fde"),
+    ),
+    published=ARGOVERSE_TABLE,
+    published_source="published: test",
 )

@@ -12,7 +12,7 @@ Formats written (argoverse-api's forecasting loader and map API, av2-api's ``dat
   ``vector_map_loader.py``; :func:`~.maps.write_av1_vector_map`) and the same lanes as an Argoverse 2
   ``log_map_archive_<CITY>_<id>.json`` (av2-api ``map_api.py``; :func:`write_av2_map_json`).
 
-The traffic is the urban street of :mod:`ust_bench.data.traffic` (:func:`~ust_bench.data.traffic.simulate`, IDM
+The traffic is the urban street of :mod:`ust_bench.datasets.traffic` (:func:`~ust_bench.datasets.traffic.simulate`, IDM
 vehicles, bikes, pedestrians, crossings). That street has no junction, so a candidate-centerline decoder would have
 nothing to choose between. Each scene therefore gets a four-way **junction** with side streets on both sides:
 
@@ -62,7 +62,10 @@ from typing import Final
 import numpy as np
 
 from ust_bench.atomic import atomic_write_text
-from ust_bench.data.traffic import (
+from ust_bench.datasets.argoverse.av1_map import av1_city_id, write_av1_vector_map
+from ust_bench.datasets.argoverse.lanes import LaneMap, LaneSegment
+from ust_bench.datasets.argoverse.spec import ARGOVERSE1
+from ust_bench.datasets.traffic import (
     KIND_FOLLOWER,
     SIM_DT,
     RoadNetwork,
@@ -71,8 +74,6 @@ from ust_bench.data.traffic import (
     random_scene_config,
     simulate,
 )
-from ust_bench.datasets.argoverse.maps import LaneMap, LaneSegment, av1_city_id, write_av1_vector_map
-from ust_bench.datasets.argoverse.spec import ARGOVERSE1
 
 __all__ = [
     "AV_TRACK_ID",

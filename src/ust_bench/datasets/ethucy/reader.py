@@ -6,9 +6,9 @@ holds Social-GAN's window rule). Any whitespace separates fields (the real files
 ids are written as floats (``780.0``, ``1.0``) and must be integral. Every function that reads takes a file or an
 archive member (:mod:`ust_bench.data.archives`).
 
-Bad input raises :class:`~ust_bench.errors.InputError` naming the file, line and field: a missing or empty file, a
-line without exactly 4 fields, a non-numeric, NaN or infinite value, a non-integral id, or a pedestrian given twice
-in one frame (Social-GAN's loader would crash on it).
+Bad input raises :class:`~ust_bench.errors.InputError` naming the file, line and field: a missing or empty file, text
+that is not UTF-8, a line without exactly 4 fields, a non-numeric, NaN or infinite value, an id that is not an
+integer in [0, :data:`MAX_ID`], or a pedestrian given twice in one frame (Social-GAN's loader would crash on it).
 
 Split rule (leave one scene out, Social-GAN's ``datasets/<fold>/test``): the fold's test files form ``test``; every
 other file is cut into ``train`` (its first 80 % of frame indices) and ``val`` (the last 20 %), see
@@ -27,9 +27,12 @@ from ust_bench.data.files import discover_files
 from ust_bench.data.windows import Recording
 from ust_bench.datasets.ethucy.sequences import grid, window_recordings
 from ust_bench.datasets.ethucy.spec import TEST_FILES
-from ust_bench.errors import InputError, first_duplicate, numeric_rows
+from ust_bench.errors import InputError, first_duplicate, numeric_rows, shown
 
 FIELDS: Final[tuple[str, ...]] = ("frame", "ped", "x", "y")
+#: Frame and pedestrian ids are integers in [0, MAX_ID] (int32; the real files' ids are small and non-negative), so
+#: the keys built from them never overflow.
+MAX_ID: Final[int] = 2**31 - 1
 
 
 def parse_file(path: Source) -> np.ndarray:
@@ -45,10 +48,12 @@ def parse_file(path: Source) -> np.ndarray:
         InputError: see the module docstring; the message names the file, line and field.
     """
     path = as_source(path)
+    data = read_bytes(path)
     try:
-        text = read_bytes(path).decode("utf-8")
+        text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise InputError(path, None, None, f"not a text file ({exc.reason})") from None
+        line = data.count(b"\n", 0, exc.start) + 1
+        raise InputError(path, line, None, f"not UTF-8 text ({exc.reason} at byte {exc.start})") from None
     numbered = [(i + 1, ln.split()) for i, ln in enumerate(text.splitlines()) if ln.strip()]
     if not numbered:
         raise InputError(path, None, None, "empty file: no observations")
@@ -58,10 +63,13 @@ def parse_file(path: Source) -> np.ndarray:
     lines = np.array([n for n, _ in numbered], dtype=np.int64)  # [R] 1-based line numbers
     values = numeric_rows(path, numbered, FIELDS)  # [R, 4]
     for col in (0, 1):
-        frac = values[:, col] != np.round(values[:, col])
-        if frac.any():
-            row = int(np.argmax(frac))
-            raise InputError(path, int(lines[row]), FIELDS[col], f"expected an integer id, got {values[row, col]}")
+        v = values[:, col]
+        bad = (v != np.round(v)) | (v < 0) | (v > MAX_ID)
+        if bad.any():
+            row = int(np.argmax(bad))
+            raise InputError(
+                path, int(lines[row]), FIELDS[col], f"expected an integer id from 0 to {MAX_ID}, got {shown(v[row])}"
+            )
     ids = values[:, :2].astype(np.int64)
     _, ped = np.unique(ids[:, 1], return_inverse=True)
     dup = first_duplicate(ids[:, 0] * (int(ped.max()) + 1) + ped.reshape(-1))
@@ -99,7 +107,7 @@ def discover(raw: Path | list[Path]) -> list[Source]:
     seen: dict[str, Source] = {}
     for p in files:
         if p.stem in seen:
-            raise InputError(p, None, None, f"scene {p.stem!r} given twice (also {seen[p.stem]})")
+            raise InputError(p, None, None, f"scene {shown(p.stem)} given twice (also {seen[p.stem]})")
         seen[p.stem] = p
     return files
 

@@ -60,7 +60,7 @@ from ust_bench.data.files import discover_files
 from ust_bench.data.pool import ordered_map
 from ust_bench.data.windows import Recording
 from ust_bench.datasets.ngsim.spec import FEET_TO_M
-from ust_bench.errors import InputError
+from ust_bench.errors import InputError, shown
 
 #: NGSIM frame period: 10 Hz.
 FRAME_DT: Final[float] = 0.1
@@ -253,7 +253,7 @@ def dataset_ids(paths: Sequence[Source]) -> dict[Source, int]:
     for p, stem in stems.items():
         if stem in PROTOCOL_FILES:
             if stem in seen and seen[stem] != p:
-                raise InputError(p, None, None, f"is protocol file {stem!r} again (already {seen[stem]})")
+                raise InputError(p, None, None, f"is protocol file {shown(stem)} again (already {seen[stem]})")
             seen[stem] = p
             ids[p] = PROTOCOL_FILES.index(stem) + 1
         else:
@@ -287,7 +287,7 @@ def _block_error(text: str, path: Path, first_line: int, cause: Exception) -> In
             try:
                 float(tok)
             except ValueError:
-                return InputError(path, lineno, COLUMNS[j], f"not a number: {tok!r}")
+                return InputError(path, lineno, COLUMNS[j], f"not a number: {shown(tok)}")
     return InputError(path, first_line, None, f"cannot parse this block of lines: {cause}")
 
 
@@ -409,7 +409,7 @@ def _check_values(arr: np.ndarray, lines: np.ndarray, path: Path) -> None:
     bad = ~np.isfinite(arr)
     if bad.any():
         r, c = np.argwhere(bad)[0]
-        raise InputError(path, int(lines[r]), COLUMNS[c], f"not a finite number: {arr[r, c]}")
+        raise InputError(path, int(lines[r]), COLUMNS[c], f"not a finite number: {shown(arr[r, c])}")
     rules = (
         (C_VEHICLE, 1, 2**31 - 1, "a positive integer vehicle id"),
         (C_FRAME, 0, 2**31 - 1, "a non-negative integer frame id"),
@@ -421,7 +421,7 @@ def _check_values(arr: np.ndarray, lines: np.ndarray, path: Path) -> None:
         bad = (v != np.floor(v)) | (v < lo) | (v > hi)
         if bad.any():
             r = int(np.flatnonzero(bad)[0])
-            raise InputError(path, int(lines[r]), COLUMNS[c], f"expected {what}, found {v[r]!r}")
+            raise InputError(path, int(lines[r]), COLUMNS[c], f"expected {what}, found {shown(v[r])}")
 
 
 #: A parsed block: (is the file's end, newlines, the rows' kept columns with their 1-based line within the block,
