@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -11,11 +12,15 @@ import torch
 from torchmetrics import MetricCollection
 
 from ust_bench import metrics as M
+from ust_bench.datasets import DATASETS
 from ust_bench.datasets.apolloscape.leaderboard import score_apolloscape, write_apolloscape_result, write_considered
+from ust_bench.datasets.apolloscape.spec import APOLLOSCAPE
 
 CLASS_OF = {1: "vehicle", 2: "vehicle", 3: "pedestrian", 4: "bicycle"}
 WEIGHTS = {"vehicle": 0.2, "pedestrian": 0.58, "bicycle": 0.22}
 FOOT = 0.3048  # metres
+#: The classes under test: ApolloScape's, as the generic metrics read them from its spec.
+CLASSES = APOLLOSCAPE.metric_classes
 
 
 def make_inputs(
@@ -120,11 +125,11 @@ def test_ade_fde_match_reference(seed: int, with_prob: bool, agent_class: str | 
     classes = None if agent_class is None else {t for t, c in CLASS_OF.items() if c == agent_class}
     for cls, fn, final in ((M.ADE, M.ade, False), (M.FDE, M.fde, True)):
         want = ref_pooled(pred, target, mask, agent_type, prob, final, classes)
-        metric = cls(agent_class=agent_class)
+        metric = cls(agent_class=agent_class, classes=CLASSES)
         metric.update(pred[:17], target[:17], mask[:17], agent_type[:17], None if prob is None else prob[:17])
         metric.update(pred[17:], target[17:], mask[17:], agent_type[17:], None if prob is None else prob[17:])
         assert metric.compute().item() == pytest.approx(want, rel=1e-12)
-        got_fn = fn(pred, target, mask, agent_type, prob, agent_class=agent_class)
+        got_fn = fn(pred, target, mask, agent_type, prob, agent_class=agent_class, classes=CLASSES)
         assert got_fn.item() == pytest.approx(want, rel=1e-12)
 
 
@@ -143,7 +148,7 @@ def test_masked_nan_predictions_do_not_leak() -> None:
     pred = pred.clone()
     pred[..., 2, :] = math.nan  # step 2 of every mode
     mask[:, 2] = False
-    for fn in (M.ade, M.fde, M.weighted_ade, M.min_ade, M.min_fde):
+    for fn in (M.ade, M.fde, partial(M.weighted_ade, classes=CLASSES), M.min_ade, M.min_fde):
         assert torch.isfinite(fn(pred, target, mask, agent_type, prob))
     assert torch.isnan(M.rmse_per_step(pred, target, mask)[2])  # no valid sample at that step: NaN, not 0
 
@@ -159,37 +164,39 @@ def test_weighted_and_per_class_match_reference(seed: int) -> None:
             c: ref_pooled(pred, target, mask, agent_type, prob, final, {t for t in CLASS_OF if CLASS_OF[t] == c})
             for c in WEIGHTS
         }
-        metric = cls()
+        metric = cls(CLASSES)
         metric.update(pred, target, mask, agent_type, prob)
         per = metric.compute_per_class()
         assert set(per) == set(WEIGHTS)
         for c in WEIGHTS:
             assert per[c].item() == pytest.approx(want[c], rel=1e-12)
-            assert per_fn(pred, target, mask, agent_type, prob)[c].item() == pytest.approx(want[c], rel=1e-12)
+            got = per_fn(pred, target, mask, agent_type, prob, classes=CLASSES)[c]
+            assert got.item() == pytest.approx(want[c], rel=1e-12)
         ws = sum(WEIGHTS[c] * want[c] for c in WEIGHTS)
         assert metric.compute().item() == pytest.approx(ws, rel=1e-12)
-        assert fn(pred, target, mask, agent_type, prob).item() == pytest.approx(ws, rel=1e-12)
+        assert fn(pred, target, mask, agent_type, prob, classes=CLASSES).item() == pytest.approx(ws, rel=1e-12)
 
 
 def test_weighted_ignores_other_and_unknown_types() -> None:
     pred, target, mask, agent_type, prob = make_inputs(5)
-    base = M.weighted_ade(pred, target, mask, agent_type, prob)
+    base = M.weighted_ade(pred, target, mask, agent_type, prob, classes=CLASSES)
     noisy = pred.clone()
     noisy[(agent_type == 0) | (agent_type == 5)] += 1000.0
-    assert M.weighted_ade(noisy, target, mask, agent_type, prob).item() == pytest.approx(base.item(), rel=1e-12)
+    noisy_ws = M.weighted_ade(noisy, target, mask, agent_type, prob, classes=CLASSES)
+    assert noisy_ws.item() == pytest.approx(base.item(), rel=1e-12)
 
 
 def test_empty_class_is_nan() -> None:
     pred, target, mask, _, prob = make_inputs(6)
     agent_type = torch.where(torch.arange(pred.shape[0]) % 2 == 0, 1, 3)  # vehicles and pedestrians only
-    metric = M.WeightedADE()
+    metric = M.WeightedADE(CLASSES)
     metric.update(pred, target, mask, agent_type, prob)
     per = metric.compute_per_class()
     assert math.isnan(per["bicycle"].item())
     assert math.isfinite(per["vehicle"].item()) and math.isfinite(per["pedestrian"].item())
     assert math.isnan(metric.compute().item())
     with pytest.warns(UserWarning, match="before the ``update``"):
-        assert math.isnan(M.ADE(agent_class="bicycle").compute().item())  # nothing seen at all
+        assert math.isnan(M.ADE(agent_class="bicycle", classes=CLASSES).compute().item())  # nothing seen at all
 
 
 def _episode_files(tmp_path: Path, seed: int) -> tuple[dict, dict, dict]:
@@ -237,7 +244,7 @@ def _episode_files(tmp_path: Path, seed: int) -> tuple[dict, dict, dict]:
         torch.tensor(types),  # [B]
         torch.tensor(np.stack(probs)),  # [B, K]
     )
-    wsade, wsfde = M.WeightedADE(), M.WeightedFDE()
+    wsade, wsfde = M.WeightedADE(CLASSES), M.WeightedFDE(CLASSES)
     wsade.update(*args)
     wsfde.update(*args)
     ours = {"wsade": wsade.compute().item(), "wsfde": wsfde.compute().item()}
@@ -440,14 +447,18 @@ def test_registry_keys() -> None:
 def test_update_validates_shapes(change, match: str) -> None:
     pred, target, mask, agent_type, prob = make_inputs(12, b=4)
     args = change({"pred": pred, "target": target, "mask": mask, "agent_type": agent_type, "prob": prob})
-    metric = M.WeightedADE()
+    metric = M.WeightedADE(CLASSES)
     with pytest.raises(ValueError, match=match):
         metric.update(**args)
 
 
 def test_constructor_validation() -> None:
     with pytest.raises(ValueError, match="agent_class"):
-        M.ADE(agent_class="truck")
+        M.ADE(agent_class="truck", classes=CLASSES)
+    with pytest.raises(ValueError, match="metric classes"):  # a class needs the dataset's classes
+        M.ADE(agent_class="vehicle")
+    with pytest.raises(ValueError, match="metric classes"):
+        M.WeightedADE({})
     with pytest.raises(ValueError, match="k must be"):
         M.MinADE(k=0)
     with pytest.raises(ValueError, match="fut_steps"):
@@ -456,3 +467,12 @@ def test_constructor_validation() -> None:
     pred, target, mask, agent_type, prob = make_inputs(13, b=3)
     with pytest.raises(ValueError, match="built for 5"):
         metric.update(pred, target, mask, agent_type, prob)
+
+
+def test_metric_classes_are_the_leaderboards() -> None:
+    """The generic metrics read ApolloScape's classes from its spec; the registry's per-class names are those."""
+    assert {c: w for c, (_, w) in CLASSES.items()} == WEIGHTS
+    assert {int(t): c for c, (types, _) in CLASSES.items() for t in types} == CLASS_OF
+    assert M.CLASS_NAMES == tuple(WEIGHTS)
+    assert {f"ade_{c}" for c in WEIGHTS} | {"wsade", "wsfde"} <= set(M.METRICS)
+    assert all(not e.spec.metric_classes for name, e in DATASETS.items() if name != "apolloscape")

@@ -1,4 +1,4 @@
-"""Tests of the synthetic ApolloScape generator (``ust_bench.data.traffic``).
+"""Tests of the synthetic ApolloScape generator (``ust_bench.datasets.traffic``).
 
 Besides the format, these measure the property the demo relies on: the scene holds interactions that context
 explains and a target's own history does not. The measurements read the written files only (what a model sees),
@@ -12,15 +12,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ust_bench.data.traffic import (
+from ust_bench.datasets.apolloscape import reader as apolloscape
+from ust_bench.datasets.apolloscape.leaderboard import score_apolloscape, write_apolloscape_result
+from ust_bench.datasets.apolloscape.synthetic import write_apolloscape, write_apolloscape_test
+from ust_bench.datasets.traffic import (
     KIND_FOLLOWER,
     SIM_DT,
     random_scene_config,
     simulate,
 )
-from ust_bench.datasets.apolloscape import reader as apolloscape
-from ust_bench.datasets.apolloscape.leaderboard import score_apolloscape, write_apolloscape_result
-from ust_bench.datasets.apolloscape.synthetic import write_apolloscape, write_apolloscape_test
 
 DT = 0.5  # s between ApolloScape frames
 TH, TF = 6, 6

@@ -1,27 +1,54 @@
-"""Table exports (``table --markdown`` / ``--csv``, issue 10): the exported cells are the rendered table's cells."""
+"""Paper tables (issue 10 exports; one row per run): the exported cells are the rendered table's cells, a row is one
+model on one data set (however it was spelled), split and settings, and ``table --json`` gives the rows as data."""
 
 from __future__ import annotations
 
+import ast
 import csv
 import io
+import json
+from pathlib import Path
 
+import pytest
 from typer.testing import CliRunner
 
 from ust_bench.bench.records import append_record, make_record
-from ust_bench.bench.tables import table_rows, to_csv, to_markdown
+from ust_bench.bench.tables import latest_by_model, paper_table, table_rows, to_csv, to_markdown
 from ust_bench.cli import app
 from ust_bench.datasets import DATASETS
-from ust_bench.datasets.apolloscape.leaderboard import APOLLOSCAPE_TABLE
+from ust_bench.datasets.apolloscape.spec import APOLLOSCAPE_TABLE
 
 METRICS = {"wsade": 1.5, "wsfde": 2.75, "ade_vehicle": 2.6, "ade_pedestrian": 0.85, "ade_bicycle": 2.05}
+BOARD = DATASETS["apolloscape"].leaderboard
+assert BOARD is not None
+TABLE = BOARD.table
 
 
-def record(model: str, split: str) -> dict:
-    return make_record("apolloscape", model, split, "/data/x", "x", dict(METRICS), 10, {"baseline": "cv"})
+def record(model: str, split: str, data: str = "/data/x", **extra) -> dict:
+    return make_record("apolloscape", model, split, data, "x", dict(METRICS), 10, {"baseline": "cv"}, **extra)
+
+
+def trained(epochs: int, seed: int, wsade: float) -> dict:
+    """A record of a trained UST checkpoint as ``eval`` writes it: the run's hyper-parameters and its resolved
+    config (``hparams["run_config"]``), and the seed from its ``run.json``."""
+    config = {"dataset": "apolloscape", "epochs": epochs, "seed": seed, "schedule": "cosine", "batch_size": 128}
+    hparams = {
+        "network": "ust",
+        "max_epochs": epochs,
+        "schedule": "cosine",
+        "dec_output": "residual",
+        "final_fit": False,
+    }
+    info = {"checkpoint": f"runs/e{epochs}/s{seed}/best.ckpt", "hparams": hparams | {"run_config": config}}
+    return make_record("apolloscape", "UST", "val", "/data/x", "x", {**METRICS, "wsade": wsade}, 10, info, seed=seed)
+
+
+def names(records: list[dict]) -> list[str]:
+    return [r["name"] for r in latest_by_model(records)]
 
 
 def test_markdown_and_csv_hold_every_cell() -> None:
-    table = DATASETS["apolloscape"].leaderboard.table([record("CV", "test"), record("UST | v2", "val")])
+    table = paper_table(TABLE, [record("CV", "test"), record("UST | v2", "val")])
     header, rows = table_rows(table)
     assert len(rows) == len(APOLLOSCAPE_TABLE) + 2 and header[:2] == ["method", "source"]
     parsed = list(csv.reader(io.StringIO(to_csv(table).split("\n", 1)[1])))
@@ -42,3 +69,79 @@ def test_cli_table_exports() -> None:
     assert out.exit_code == 0 and rows[-2][0] == "CV" and rows[-2][5] == "1.500"
     both = runner.invoke(app, ["table", "--markdown", "--csv"])
     assert both.exit_code == 2
+
+
+def test_one_folder_spelled_three_ways_is_one_row(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    folder = tmp_path / "w" / "x"
+    folder.mkdir(parents=True)
+    monkeypatch.chdir(folder.parent)
+    spelled = [record("CV", "val", data) for data in (str(folder), "../w/x", "x")]
+    rows = latest_by_model(spelled)
+    assert len(rows) == 1 and rows[0]["data_id"] == str(folder.resolve())
+    assert rows[0]["data"] == "x"  # the newest of the three (records are read oldest first)
+    # the prepared directory's key identifies the data, whatever the paths say
+    keyed = [record("CV", "val", data, data_key="v1-ee219a22d6f90dab") for data in ("/a/x", "x", "/b/.cache/x")]
+    assert len(latest_by_model(keyed)) == 1
+    assert len(latest_by_model([*keyed, record("CV", "val", "x", data_key="v1-0000000000000000")])) == 2
+    assert make_record("apolloscape", "CV", "val", "x", "x", {}, 0, {}).keys().isdisjoint({"data_key"})
+
+
+def test_runs_differing_in_epochs_are_two_named_rows() -> None:
+    records = [trained(50, 0, 1.2), trained(20, 0, 1.4), trained(50, 1, 1.4)]
+    rows = latest_by_model(records)
+    assert [r["name"] for r in rows] == ["UST (50 epochs)", "UST (20 epochs)"]
+    assert rows[0]["seeds"] == [0, 1] and f"{rows[0]['metrics']['wsade']:.3f}" == "1.300"  # seeds still pool
+    header, cells = table_rows(paper_table(TABLE, records))
+    assert [c[0] for c in cells[-2:]] == ["UST (50 epochs)", "UST (20 epochs)"]
+    assert cells[-2][header.index("WSADE")] == "1.300 ± 0.141"
+    # only what differs is named; one setting alone names nothing; a re-evaluation of one seed replaces it
+    assert names([trained(50, 0, 1.2), trained(50, 0, 1.1)]) == ["UST"]
+    assert latest_by_model([trained(50, 0, 1.2), trained(50, 0, 1.1)])[0]["metrics"]["wsade"] == 1.1
+    final = trained(50, 0, 1.0)
+    final["hparams"] = final["hparams"] | {"final_fit": True, "schedule": "constant"}
+    assert names([trained(50, 0, 1.2), final]) == [
+        "UST (no final fit, schedule=cosine)",
+        "UST (final fit, schedule=constant)",
+    ]
+
+
+def test_cli_table_json() -> None:
+    for r in (record("CV", "val"), trained(50, 0, 1.2), trained(50, 1, 1.4), trained(20, 0, 1.3)):
+        append_record(r)
+    runner = CliRunner()
+    out = runner.invoke(app, ["table", "apolloscape", "--json"])
+    assert out.exit_code == 0, out.output
+    doc = json.loads(out.stdout)
+    assert list(doc) == ["apolloscape"]
+    table = doc["apolloscape"]
+    assert [p["name"] for p in table["published"]] == list(APOLLOSCAPE_TABLE)
+    assert table["published"][0]["metrics"] == APOLLOSCAPE_TABLE["StarNet"]
+    rows = {r["name"]: r for r in table["rows"]}
+    assert list(rows) == ["CV", "UST (50 epochs)", "UST (20 epochs)"]
+    ust = rows["UST (50 epochs)"]
+    assert ust["split"] == "val" and ust["data"] == "/data/x" and ust["seeds"] == [0, 1]
+    assert ust["metrics"]["wsade"] == pytest.approx(1.3) and ust["std"]["wsade"] == pytest.approx(0.1414, abs=1e-4)
+    assert rows["CV"]["seeds"] == [] and rows["CV"]["std"] == {}
+    everything = json.loads(runner.invoke(app, ["table", "--json"]).stdout)
+    assert list(everything) == ["apolloscape"]  # only the tables with results
+    assert runner.invoke(app, ["table", "--json", "--csv"]).exit_code == 2
+
+
+def test_every_dataset_table_renders_without_results() -> None:
+    for name, entry in DATASETS.items():
+        assert entry.leaderboard is not None
+        header, rows = table_rows(paper_table(entry.leaderboard.table, []))
+        assert header[:2] == ["method", "source"] and rows, name
+
+
+def test_no_dataset_module_imports_bench() -> None:
+    """Published rows are data beside their dataset and bench/ renders them: no arrow from datasets/ up to bench/."""
+    root = Path(__file__).resolve().parents[1] / "src" / "ust_bench" / "datasets"
+    offenders = []
+    for path in sorted(root.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            modules = [a.name for a in node.names] if isinstance(node, ast.Import) else []
+            if isinstance(node, ast.ImportFrom) and node.module:
+                modules = [node.module]
+            offenders += [f"{path.relative_to(root)}: {m}" for m in modules if m.startswith("ust_bench.bench")]
+    assert not offenders

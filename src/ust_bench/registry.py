@@ -10,7 +10,7 @@ from __future__ import annotations
 import importlib
 from typing import Any, Final
 
-from ust_bench.data.spec import METRIC_CLASSES
+from ust_bench.datasets.apolloscape.spec import METRIC_CLASSES
 
 #: Decoder name -> "module:Class" (paper section III-C; the contract is ``models/decoders/base.py``).
 DECODERS: Final[dict[str, str]] = {
@@ -35,6 +35,12 @@ EXPORT_FORMATS: Final[tuple[str, ...]] = ("torchscript", "onnx")
 
 #: Networks the LightningModule trains: UST itself, or a trainable baseline.
 NETWORKS: Final[tuple[str, ...]] = ("ust", *(k for k, (_, trainable) in BASELINES.items() if trainable))
+
+#: Output parameterisations of the LSTM decoders (``models/decoders/lstm.py``).
+DEC_OUTPUTS: Final[tuple[str, ...]] = ("displacement", "residual", "position")
+
+#: Learning-rate schedules of ``Forecaster.configure_optimizers``.
+SCHEDULES: Final[tuple[str, ...]] = ("constant", "cosine")
 
 #: Metric names of ``metrics.METRICS`` (each maps to one torchmetrics factory there).
 METRICS: Final[tuple[str, ...]] = (

@@ -101,6 +101,8 @@ def make_record(
     metrics: dict[str, Any],
     count: int,
     info: dict[str, Any],
+    *,
+    data_key: str | None = None,
     **extra: Any,
 ) -> dict[str, Any]:
     """One result record.
@@ -114,6 +116,9 @@ def make_record(
         metrics: metric name -> value (lists for per-step metrics).
         count: samples scored.
         info: the model's description (checkpoint and hyper-parameters, or the baseline's name).
+        data_key: the data's identity, the prepared cache directory's key (e.g. ``v1-ee219a22d6f90dab``), which
+            ``table`` groups rows by (however the data was spelled); stored only when given, so records without it
+            stay as they were (``table`` then takes the resolved path of ``data``).
         **extra: further fields (e.g. seconds).
     """
     return {
@@ -125,6 +130,7 @@ def make_record(
         "metrics": metrics,
         "count": count,
         **info,
+        **({"data_key": data_key} if data_key is not None else {}),
         **extra,
     }
 

@@ -1,13 +1,25 @@
-"""Helpers of the paper tables (each dataset's ``leaderboard.py`` defines its own table): number format, the
-source column, and which records to show. No computation beyond picking records."""
+"""The paper tables: each dataset's published rows (data in its folder, ``Leaderboard.table``) beside our measured
+rows, which records form a row, and the exports (markdown, CSV, JSON). No computation beyond picking records.
+
+A row of ours is one *run*: records of one model on one data set, split and settings. The data is identified by the
+record's ``data_key`` (the prepared cache directory's key) where it has one, else by the resolved absolute path of
+its ``data``, so one folder spelled several ways (``/abs/x``, ``../x``, ``x``) gives one row. The settings are the
+run's hyper-parameters (:func:`run_settings`); runs of one model that differ in them are separate rows, named after
+what differs (``UST (50 epochs)``, ``UST (20 epochs)``). Within a row the newest record of each seed counts, and
+several seeds are pooled into their mean (shown ``mean ± std``).
+"""
 
 from __future__ import annotations
 
+import json
 import math
 import statistics
-from typing import Any
+from pathlib import Path
+from typing import Any, Final
 
 from rich.table import Table
+
+from ust_bench.data.entry import Column, FoldTable, PaperTable
 
 
 class SeedMean(float):
@@ -43,18 +55,103 @@ def source(record: dict[str, Any]) -> str:
 #: Ablation records that the paper tables leave out (``ablate`` renders them in their own tables).
 ABLATION_ONLY: tuple[str, ...] = ("features", "iterations")
 
+#: Hyper-parameters that do not make another run: the seed (seeds are pooled within a row), the dataset (one
+#: table each), the fold (the split names it: one run per fold is one row of a fold table), the hardware it ran
+#: on, the metrics it logged, and the nested copy of the settings.
+_NOT_SETTINGS: Final[frozenset[str]] = frozenset(
+    {"seed", "dataset", "fold", "devices", "num_nodes", "strategy", "metrics", "run_config"}
+)
+#: Record fields beside ``hparams`` that are settings of the scored run: the training length ``ablate`` records,
+#: the training data where a record names it, and a robustness record's perturbation.
+_SETTING_FIELDS: Final[tuple[str, ...]] = ("epochs", "train_data", "perturbation", "level")
+#: A ``Forecaster`` hyper-parameter -> the name of the same setting in ``TrainConfig`` (the one a label shows).
+_ALIASES: Final[dict[str, str]] = {"max_epochs": "epochs"}
+#: Settings a label names first, when they differ; the others follow alphabetically.
+_LABEL_ORDER: Final[tuple[str, ...]] = ("epochs", "final_fit", "dec_output", "train_data", "schedule", "context_range")
+
+
+def data_identity(record: dict[str, Any]) -> str:
+    """What a record's data is: its ``data_key`` (the prepared directory's key) when it has one, else the resolved
+    absolute path of each source of its ``data`` (relative paths taken from the current directory)."""
+    key = record.get("data_key")
+    if key:
+        return str(key)
+    data = record.get("data")
+    if not data:
+        return "?"
+    return ", ".join(str(Path(p).resolve()) for p in str(data).split(", "))
+
+
+def run_settings(record: dict[str, Any]) -> dict[str, Any]:
+    """The settings of the run a record scores: its checkpoint's hyper-parameters (``hparams``, and the resolved
+    ``TrainConfig`` in ``hparams["run_config"]`` for what is not a hyper-parameter: epochs, batch size, ...), and
+    the record's own setting fields (``epochs``, ``train_data``, ``perturbation``, ``level``). A baseline has none
+    but the perturbation. The seed is not a setting."""
+    hp = record.get("hparams")
+    hp = hp if isinstance(hp, dict) else {}
+    config = hp.get("run_config")
+    out: dict[str, Any] = {}
+    for layer in (config if isinstance(config, dict) else {}, hp):  # the hyper-parameters hold resolved values
+        out |= {_ALIASES.get(k, k): v for k, v in layer.items() if k not in _NOT_SETTINGS}
+    out |= {k: record[k] for k in _SETTING_FIELDS if k in record}
+    return out
+
+
+def _canonical(value: Any) -> str:
+    return json.dumps(value, sort_keys=True, default=str)
+
 
 def latest_by_model(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """One row per (model, split, data), in first-seen order: the newest record of each seed, and where several
-    seeds were scored, their mean (each metric a :class:`SeedMean`, shown ``mean ± std``), ``seeds`` listing them.
-    Records of the feature and iteration ablations are left out."""
-    latest: dict[tuple[str, str, str], dict[Any, dict[str, Any]]] = {}
+    """One row per run: (model, split, data identity, settings), in first-seen order.
+
+    Each row is the newest record of each seed, or where several seeds were scored their mean (each metric a
+    :class:`SeedMean`, shown ``mean ± std``, and ``seeds`` listing them), with ``name`` (the model, plus the settings
+    that tell it from the model's other rows: :func:`run_label`) and ``data_id`` (:func:`data_identity`) added.
+    Records of the feature and iteration ablations are left out.
+    """
+    latest: dict[tuple[str, str, str, str], dict[Any, dict[str, Any]]] = {}
+    settings: dict[tuple[str, str, str, str], dict[str, Any]] = {}
     for r in records:
         if r.get("ablation") in ABLATION_ONLY:
             continue
-        key = (r.get("model", "?"), r.get("split", "?"), r.get("data", "?"))
-        latest.setdefault(key, {})[r.get("seed")] = r
-    return [_pool_seeds(list(by_seed.values())) for by_seed in latest.values()]
+        s = run_settings(r)
+        key = (r.get("model", "?"), r.get("split", "?"), data_identity(r), _canonical(s))
+        latest.setdefault(key, {})[r.get("seed")] = r  # oldest first: the newest of each seed stays
+        settings[key] = s
+    by_model: dict[str, list[dict[str, Any]]] = {}
+    for key in latest:
+        by_model.setdefault(key[0], []).append(settings[key])
+    rows = []
+    for key, by_seed in latest.items():
+        row = dict(_pool_seeds(list(by_seed.values())))
+        label = run_label(settings[key], by_model[key[0]])
+        row["name"] = f"{key[0]} ({label})" if label else key[0]
+        row["data_id"] = key[2]
+        rows.append(row)
+    return rows
+
+
+def run_label(settings: dict[str, Any], others: list[dict[str, Any]]) -> str:
+    """The settings that tell a run from the other runs of its model (``others``, its own included): each setting
+    whose value is not the same in all of them, ``""`` when none differs. E.g. ``"50 epochs"``, ``"final fit"``,
+    ``"20 epochs, schedule=constant"``; a setting a run does not record shows as ``?``."""
+    missing = object()
+    keys = sorted({k for s in others for k in s}, key=lambda k: (_LABEL_ORDER.index(k) if k in _LABEL_ORDER else 99, k))
+    differ = [k for k in keys if len({_canonical(s.get(k, missing)) for s in others}) > 1]
+    return ", ".join(_describe(k, settings[k] if k in settings else missing, missing) for k in differ)
+
+
+def _describe(key: str, value: Any, missing: object) -> str:
+    if value is missing:
+        return "? epochs" if key == "epochs" else f"{key}=?"
+    if key == "epochs":
+        return f"{value} epochs"
+    if isinstance(value, bool):
+        words = key.replace("_", " ")
+        return words if value else f"no {words}"
+    if isinstance(value, float):
+        return f"{key}={value:g}"
+    return f"{key}={value}"
 
 
 def _pool_seeds(runs: list[dict[str, Any]]) -> dict[str, Any]:
@@ -68,6 +165,140 @@ def _pool_seeds(runs: list[dict[str, Any]]) -> dict[str, Any]:
             metrics[k] = SeedMean([float(v) for v in values])
     seeds = sorted((r.get("seed") for r in runs), key=str)
     return newest | {"metrics": metrics, "seeds": seeds, "date": newest.get("date", "")}
+
+
+# ------------------------------------------------------------------------------------------------------ rendering
+
+
+def _value(metrics: dict[str, Any], column: Column) -> Any:
+    """A record's value of one column: the metric, or its ``step``-th (1-based) element for a per-step metric."""
+    if column.step is None:
+        return metrics.get(column.metric)
+    per_step = metrics.get(column.metric) or []
+    return per_step[column.step - 1] if len(per_step) >= column.step else None
+
+
+def paper_table(table: PaperTable | FoldTable, records: list[dict[str, Any]]) -> Table:
+    """A dataset's paper table (``Leaderboard.table``): the published rows, then ours from ``records``."""
+    if isinstance(table, FoldTable):
+        return _fold_table(table, records)
+    t = Table(title=table.title)
+    t.add_column("method")
+    t.add_column("source")
+    for c in table.columns:
+        t.add_column(c.label, justify="right")
+    for name, row in table.published.items():
+        t.add_row(name, table.published_source, *(fmt(row.get(c.key)) for c in table.columns), style="dim")
+    for r in latest_by_model(records):
+        m = r.get("metrics", {})
+        t.add_row(r["name"], source(r), *(fmt(_value(m, c)) for c in table.columns))
+    return t
+
+
+def _pair(v: tuple[float | None, float | None] | None) -> str:
+    if v is None or v[0] is None or v[1] is None:
+        return "-"
+    return f"{v[0]:.2f} / {v[1]:.2f}"
+
+
+def _sampled(table: FoldTable, by_fold: dict[str, dict[str, Any]]) -> bool:
+    """A model with several samples: its best of N is below its first sample's error on some fold."""
+    best, first = table.sampled_when
+    return any(
+        m.get(best) is not None and m.get(first) is not None and m[best] < m[first] - 1e-9 for m in by_fold.values()
+    )
+
+
+def _fold_runs(table: FoldTable, records: list[dict[str, Any]]) -> tuple[dict[str, dict[str, Any]], dict[str, str]]:
+    """Our runs of a fold table: name -> fold -> metrics, and name -> its source cell."""
+    runs: dict[str, dict[str, dict[str, Any]]] = {}
+    sources: dict[str, str] = {}
+    for r in latest_by_model(records):
+        if r.get("split") in table.folds:
+            runs.setdefault(r["name"], {})[r["split"]] = r.get("metrics", {})
+            sources[r["name"]] = f"ours: {r.get('data_label', r.get('data', '?'))} ({r.get('date', '')})"
+    return runs, sources
+
+
+def _fold_cells(table: FoldTable, by_fold: dict[str, Any], protocol: str) -> tuple[list[Any], Any]:
+    """One protocol's (ADE, FDE) per fold (None where the fold is missing) and their mean (None unless complete)."""
+    ka, kf = table.protocols[protocol]
+    cells = [(by_fold[f].get(ka), by_fold[f].get(kf)) if f in by_fold else None for f in table.folds]
+    avg = None
+    if all(c is not None and c[0] is not None and c[1] is not None for c in cells):
+        avg = (sum(c[0] for c in cells) / len(cells), sum(c[1] for c in cells) / len(cells))
+    return cells, avg
+
+
+def _fold_table(table: FoldTable, records: list[dict[str, Any]]) -> Table:
+    """A :class:`FoldTable`: ADE / FDE (m) per fold and their mean, one row per (method, protocol)."""
+    t = Table(title=table.title)
+    for col in ("method", "source", "protocol", *table.folds, "avg"):
+        t.add_column(col, justify="left" if col in ("method", "source", "protocol") else "right")
+    for name, (protocol, cells) in table.published.items():
+        t.add_row(name, table.published_source, protocol, *(_pair(c) for c in cells), style="dim")
+    runs, sources = _fold_runs(table, records)
+    for name, by_fold in runs.items():
+        for protocol in table.sampled if _sampled(table, by_fold) else table.deterministic:
+            cells, avg = _fold_cells(table, by_fold, protocol)
+            t.add_row(name, sources[name], protocol, *(_pair(c) for c in cells), _pair(avg))
+    return t
+
+
+# -------------------------------------------------------------------------------------------------------- exports
+
+
+def _plain(v: Any) -> Any:
+    """A metric value as JSON: a pooled mean as its float, lists element-wise."""
+    if isinstance(v, SeedMean):
+        return float(v)
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    return v
+
+
+def paper_table_json(table: PaperTable | FoldTable, records: list[dict[str, Any]]) -> dict[str, Any]:
+    """A paper table as plain data (``table --json``): its title, the published rows and ours.
+
+    Each of our rows: ``name`` (as the table shows it), ``model``, ``split``, ``data`` (:func:`data_identity`),
+    ``data_label``, ``metrics`` (the seeds' means where several are pooled), ``std`` (their standard deviations,
+    empty for one seed), ``seeds`` and ``date``. Published rows: ``name``, ``source`` and ``metrics`` (a
+    :class:`PaperTable`'s by column key), or ``protocol`` and ``folds`` (fold or ``avg`` -> [ADE, FDE]) for a
+    :class:`FoldTable`.
+    """
+    if isinstance(table, FoldTable):
+        folds = [*table.folds, "avg"]
+        published = [
+            {
+                "name": n,
+                "source": table.published_source,
+                "protocol": p,
+                "folds": dict(zip(folds, map(list, c), strict=True)),
+            }
+            for n, (p, c) in table.published.items()
+        ]
+    else:
+        published = [
+            {"name": n, "source": table.published_source, "metrics": dict(row)} for n, row in table.published.items()
+        ]
+    rows = []
+    for r in latest_by_model(records):
+        metrics = r.get("metrics", {})
+        seeds = r.get("seeds") or ([r["seed"]] if r.get("seed") is not None else [])
+        rows.append(
+            {
+                "name": r["name"],
+                "model": r.get("model"),
+                "split": r.get("split"),
+                "data": r["data_id"],
+                "data_label": r.get("data_label", r.get("data")),
+                "metrics": {k: _plain(v) for k, v in metrics.items()},
+                "std": {k: v.std for k, v in metrics.items() if isinstance(v, SeedMean) and v.n > 1},
+                "seeds": list(seeds),
+                "date": r.get("date", ""),
+            }
+        )
+    return {"title": table.title, "published": published, "rows": rows}
 
 
 def _cell(v: Any) -> str:

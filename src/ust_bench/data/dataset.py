@@ -16,6 +16,8 @@ import torch
 from torch.utils.data import Dataset, DistributedSampler, Sampler
 
 from ust_bench.data.batch import Batch
+from ust_bench.data.hashing import MASK64, splitmix64
+from ust_bench.data.perturb import augment_drop, select_samples
 from ust_bench.data.schema import F_VX, F_VY, F_X, F_Y
 from ust_bench.data.shards import SplitArrays, read_split
 
@@ -23,18 +25,6 @@ from ust_bench.data.shards import SplitArrays, read_split
 def identity_collate(batch: Batch) -> Batch:
     """``__getitems__`` already returns a collated batch."""
     return batch
-
-
-_MASK64 = (1 << 64) - 1
-
-
-def _splitmix64(x: np.ndarray) -> np.ndarray:
-    """SplitMix64's finaliser on uint64 arrays: a fast, well-mixed integer hash (wrapping arithmetic)."""
-    with np.errstate(over="ignore"):
-        x = x + np.uint64(0x9E3779B97F4A7C15)
-        x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-        x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-    return x ^ (x >> np.uint64(31))
 
 
 def rotation_angles(seed: int, epoch: int, sample_id: np.ndarray) -> np.ndarray:
@@ -51,9 +41,23 @@ def rotation_angles(seed: int, epoch: int, sample_id: np.ndarray) -> np.ndarray:
     Returns:
         [B] float64 angles (rad).
     """
-    key = _splitmix64(np.array([(seed & _MASK64) ^ ((epoch & 0xFFFFFFFF) << 32)], dtype=np.uint64))  # [1]
-    h = _splitmix64(np.asarray(sample_id, dtype=np.int64).astype(np.uint64) ^ key)  # [B]
+    key = splitmix64(np.array([(seed & MASK64) ^ ((epoch & 0xFFFFFFFF) << 32)], dtype=np.uint64))  # [1]
+    h = splitmix64(np.asarray(sample_id, dtype=np.int64).astype(np.uint64) ^ key)  # [B]
     return (h >> np.uint64(11)).astype(np.float64) * (2.0 * math.pi / float(1 << 53)) - math.pi
+
+
+def sample_keys(meta: pa.Table) -> np.ndarray:
+    """[N] int64 keys of samples from their identity (recording, track_id, frame): SplitMix64 of the recording's
+    SHA-256 mixed with the track and the frame. Independent of split, order and batch."""
+    import hashlib
+
+    recordings = meta.column("recording").to_pylist()
+    per_recording = {r: int.from_bytes(hashlib.sha256(str(r).encode()).digest()[:8], "little") for r in set(recordings)}
+    rec = np.fromiter((per_recording[r] for r in recordings), dtype=np.uint64, count=len(recordings))  # [N]
+    track = meta.column("track_id").to_numpy().astype(np.int64).astype(np.uint64)  # [N]
+    frame = meta.column("frame").to_numpy().astype(np.int64).astype(np.uint64)  # [N]
+    h = splitmix64(rec ^ splitmix64(track ^ splitmix64(frame)))  # [N]
+    return h.view(np.int64)
 
 
 class Augmented:
@@ -101,6 +105,7 @@ class PointSetDataset(Augmented, Dataset):
         dt: float | None = None,
     ) -> None:
         self.data = source if isinstance(source, SplitArrays) else read_split(Path(source))
+        self._noise_keys: np.ndarray | None = None
         self.augment_rotation = augment_rotation
         self.seed = seed
         self.set_augment_drop(augment_drop, dt)
@@ -126,12 +131,21 @@ class PointSetDataset(Augmented, Dataset):
     def __getitems__(self, indices: Sequence[int]) -> Batch:
         idx = np.asarray(indices, dtype=np.int64)  # [B]
         if self.augment_drop > 0:
-            # imported here: perturb builds on this module's hash (and off, this path is exactly the one below)
-            from ust_bench.data.perturb import augment_drop, select_samples
-
             own = augment_drop(select_samples(self.data, idx), self.augment_drop, self.seed, self.epoch, self.dt, idx)
-            return gather_batch(own, np.arange(len(idx)), idx, self.angles(idx))
-        return gather_batch(self.data, idx, idx, self.angles(idx))
+            batch = gather_batch(own, np.arange(len(idx)), idx, self.angles(idx))
+        else:
+            batch = gather_batch(self.data, idx, idx, self.angles(idx))
+        keys = self.noise_keys()
+        if keys is not None:
+            batch.noise_key = torch.from_numpy(keys[idx])
+        return batch
+
+    def noise_keys(self) -> np.ndarray | None:
+        """[N] int64 per-sample keys of the evaluation noise: a hash of (recording, track id, last observed frame),
+        so a sample keeps its key in any split or concatenation of splits; None without per-sample ids."""
+        if self._noise_keys is None and self.data.meta is not None:
+            self._noise_keys = sample_keys(self.data.meta)
+        return self._noise_keys
 
     @property
     def meta(self) -> pa.Table:

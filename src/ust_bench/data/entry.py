@@ -179,11 +179,86 @@ class Maps:
 
 
 @dataclass(frozen=True)
+class Column:
+    """One metric column of a :class:`PaperTable`.
+
+    Attributes:
+        label: the header.
+        metric: the record metric key that fills it (a result record's ``metrics``).
+        step: for a per-step metric (a list, NGSIM's ``rmse``), the 1-based step shown; None for a scalar metric.
+    """
+
+    label: str
+    metric: str
+    step: int | None = None
+
+    @property
+    def key(self) -> str:
+        """The key of this column in a published row: the metric, or ``<metric>_<step>`` (e.g. ``rmse_25``, the
+        forecaster's log key of the per-step value)."""
+        return self.metric if self.step is None else f"{self.metric}_{self.step}"
+
+
+class _PaperTableData:
+    """What both table descriptions share: they are data, rendered by ``ust_bench.bench.tables.paper_table``."""
+
+
+@dataclass(frozen=True)
+class PaperTable(_PaperTableData):
+    """A paper table as data: the published rows, and which record metrics fill the columns of ours.
+
+    Rendered as ``method | source | <one column per Column>``: the published rows first (dimmed), then one row per
+    run of the results (``bench.tables.latest_by_model``).
+
+    Attributes:
+        title: the table's caption (which paper table, units, where the published rows come from).
+        columns: the metric columns.
+        published: method -> its published values, keyed by :attr:`Column.key`; a missing key shows as ``-``.
+        published_source: the source cell of every published row.
+    """
+
+    title: str
+    columns: tuple[Column, ...]
+    published: Mapping[str, Mapping[str, float]] = field(default_factory=dict)
+    published_source: str = "published"
+
+
+@dataclass(frozen=True)
+class FoldTable(_PaperTableData):
+    """A table of ADE / FDE pairs per cross-validation fold and their mean (ETH/UCY's Social-GAN Table 1).
+
+    Rendered as ``method | source | protocol | <one column per fold> | avg``, one row per (method, protocol); our
+    methods are the runs of the fold records (split = fold), AVG only when every fold is there.
+
+    Attributes:
+        title: the table's caption.
+        folds: the fold columns, in order (``DatasetSpec.folds``).
+        published: method -> (protocol, (ADE, FDE) in m per fold and then the average).
+        published_source: the source cell of every published row.
+        protocols: protocol label -> the (ADE, FDE) metric keys of a record.
+        deterministic: the protocols shown for a model with one prediction.
+        sampled: the protocols shown for a model with several samples.
+        sampled_when: (best-of-N ADE key, first-sample ADE key): a model counts as sampled when the first is below
+            the second on some fold.
+    """
+
+    title: str
+    folds: tuple[str, ...]
+    published: Mapping[str, tuple[str, tuple[tuple[float, float], ...]]]
+    published_source: str
+    protocols: Mapping[str, tuple[str, str]]
+    deterministic: tuple[str, ...]
+    sampled: tuple[str, ...]
+    sampled_when: tuple[str, str]
+
+
+@dataclass(frozen=True)
 class Leaderboard:
     """A dataset's official evaluation: the submission files, the file scorer, and the paper table it feeds.
 
     Attributes:
-        table: records -> the paper's table (published rows beside ours), a rich Table.
+        table: the paper's table as data (published rows, and which metrics fill ours), rendered beside our rows by
+            ``ust_bench.bench.tables.paper_table``.
         write_submission: (world [N, K, Tf, 2], prob [N, K], meta, spec, out_dir) -> written paths; None when the
             dataset has no submission format.
         score: the official file scorer, called with the ``score`` command's options; None when there is none.
@@ -191,7 +266,7 @@ class Leaderboard:
         render_scores: scores -> a rich Table, as ``score`` prints them.
     """
 
-    table: Callable[[list[dict[str, Any]]], Table]
+    table: PaperTable | FoldTable
     write_submission: Callable[..., list[Path]] | None = None
     score: Callable[..., dict[str, Any]] | None = None
     score_options: tuple[str, ...] = ()

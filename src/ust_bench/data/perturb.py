@@ -39,7 +39,7 @@ from typing import Final
 
 import numpy as np
 
-from ust_bench.data.dataset import _MASK64, _splitmix64
+from ust_bench.data.hashing import MASK64, splitmix64
 from ust_bench.data.schema import F_HAS_VEL, F_IS_TARGET, F_T, F_TYPE, F_VX, F_VY, F_X, F_Y
 from ust_bench.data.shards import SplitArrays
 
@@ -56,7 +56,7 @@ MAX_JITTER: Final[float] = 0.5
 
 def _key(seed: int, stream: int, epoch: int) -> np.ndarray:
     """[1] uint64 key of one (seed, stream, epoch)."""
-    return _splitmix64(np.array([((seed & _MASK64) ^ ((epoch & 0xFFFFFFFF) << 32)) ^ stream], dtype=np.uint64))
+    return splitmix64(np.array([((seed & MASK64) ^ ((epoch & 0xFFFFFFFF) << 32)) ^ stream], dtype=np.uint64))
 
 
 def _to_unit(h: np.ndarray) -> np.ndarray:
@@ -76,7 +76,7 @@ def sample_uniforms(seed: int, stream: int, sample_id: np.ndarray, epoch: int = 
     Returns:
         [N] float64 uniforms.
     """
-    return _to_unit(_splitmix64(np.asarray(sample_id, dtype=np.int64).astype(np.uint64) ^ _key(seed, stream, epoch)))
+    return _to_unit(splitmix64(np.asarray(sample_id, dtype=np.int64).astype(np.uint64) ^ _key(seed, stream, epoch)))
 
 
 def point_uniforms(seed: int, stream: int, sample_id: np.ndarray, offsets: np.ndarray, epoch: int = 0) -> np.ndarray:
@@ -93,9 +93,9 @@ def point_uniforms(seed: int, stream: int, sample_id: np.ndarray, offsets: np.nd
         [P] float64 uniforms, P = ``offsets[-1] - offsets[0]``.
     """
     counts = np.diff(offsets)  # [N]
-    per_sample = _splitmix64(np.asarray(sample_id, dtype=np.int64).astype(np.uint64) ^ _key(seed, stream, epoch))
+    per_sample = splitmix64(np.asarray(sample_id, dtype=np.int64).astype(np.uint64) ^ _key(seed, stream, epoch))
     within = np.arange(int(counts.sum()), dtype=np.int64) - np.repeat(offsets[:-1] - offsets[0], counts)  # [P]
-    return _to_unit(_splitmix64(np.repeat(per_sample, counts) ^ within.astype(np.uint64)))
+    return _to_unit(splitmix64(np.repeat(per_sample, counts) ^ within.astype(np.uint64)))
 
 
 def select_samples(d: SplitArrays, idx: np.ndarray) -> SplitArrays:

@@ -6,9 +6,11 @@ collation, metrics) reads its lengths and rates from the spec it is given, so no
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import IntEnum
-from typing import Final
+from types import MappingProxyType
+from typing import ClassVar, Final
 
 
 class AgentType(IntEnum):
@@ -24,12 +26,10 @@ class AgentType(IntEnum):
 
 NUM_AGENT_TYPES: Final[int] = len(AgentType)
 
-#: Metric classes of the ApolloScape leaderboard: class name -> canonical types it pools, and its weight.
-METRIC_CLASSES: Final[dict[str, tuple[tuple[int, ...], float]]] = {
-    "vehicle": ((AgentType.CAR, AgentType.TRUCK), 0.20),
-    "pedestrian": ((AgentType.PEDESTRIAN,), 0.58),
-    "bicycle": ((AgentType.CYCLIST,), 0.22),
-}
+#: A dataset's metric classes, for its per-class and weighted metrics (``ade_<class>``, ``wsade``): class name -> the
+#: canonical types the class pools and its weight in the weighted sums. ApolloScape's are the only ones
+#: (``datasets/apolloscape/spec.py``).
+MetricClasses = Mapping[str, tuple[tuple[int, ...], float]]
 
 
 @dataclass(frozen=True)
@@ -57,6 +57,10 @@ class DatasetSpec:
             is always prepared for one of them (the reader's ``split_files(files, fold)``). Empty: one split.
         num_modes: K of the dataset's best-of-K protocol, the default K of a stochastic decoder (Argoverse 6,
             ETH/UCY's Social-GAN protocol 20).
+        metric_classes: the classes of the per-class and weighted metrics (:data:`MetricClasses`); none by default.
+            A class attribute, not a field: the prepared data's cache key hashes every field
+            (``shards.cache_key``) and the classes do not change the prepared data, so a dataset with classes
+            declares them on a subclass of its own (ApolloScape's spec), and every cache key stays what it was.
     """
 
     name: str
@@ -76,3 +80,4 @@ class DatasetSpec:
     primary_metric: str = "ade"  # selects the best checkpoint (on the validation split)
     folds: tuple[str, ...] = ()
     num_modes: int = 6  # argoverse-api's leaderboard K, the Forecaster's default
+    metric_classes: ClassVar[MetricClasses] = MappingProxyType({})

@@ -2,8 +2,9 @@
 
 Everything that knows ApolloScape's formats lives in this folder: ``reader.py`` (the 10-column training and test
 input files), ``synthetic.py`` (the embedded default's writer), ``leaderboard.py`` (the official evaluator's file
-scorer, the submission writer and the paper's Table I). This module builds the registry entry and imports nothing
-heavy (the parts are imported when first called), so the CLI starts fast.
+scorer and the submission writer) and ``spec.py`` (the dataset's facts, its metric classes and the paper's Table I as
+data). This module builds the registry entry and imports nothing heavy (the parts are imported when first called),
+so the CLI starts fast.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from typing import Any
 
 from ust_bench.data.entry import DatasetEntry, Lazy, Leaderboard, Reader, Reproduction
 from ust_bench.data.store import POINT_SETS
-from ust_bench.datasets.apolloscape.spec import APOLLOSCAPE
+from ust_bench.datasets.apolloscape.spec import APOLLOSCAPE, PAPER_TABLE
 
 _READER = "ust_bench.datasets.apolloscape.reader"
 _BOARD = "ust_bench.datasets.apolloscape.leaderboard"
@@ -27,7 +28,7 @@ ENTRY = DatasetEntry(
     reader=Reader(Lazy(_READER, "discover"), Lazy(_READER, "split_files"), Lazy(_READER, "read")),
     store=POINT_SETS,
     leaderboard=Leaderboard(
-        table=Lazy(_BOARD, "apolloscape_table"),
+        table=PAPER_TABLE,
         write_submission=Lazy(_BOARD, "write_submission"),
         score=_score,
         score_options=("result", "gt", "considered"),

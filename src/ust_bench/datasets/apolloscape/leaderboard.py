@@ -37,8 +37,7 @@ import numpy as np
 from rich.table import Table
 
 from ust_bench.atomic import atomic_write_text
-from ust_bench.bench.tables import fmt, latest_by_model, source
-from ust_bench.data.spec import METRIC_CLASSES, AgentType
+from ust_bench.data.spec import AgentType
 from ust_bench.datasets.apolloscape.spec import APOLLOSCAPE
 from ust_bench.errors import InputError
 
@@ -263,16 +262,17 @@ def score_apolloscape(
     error = np.where(found, np.sqrt(dx * dx + dy * dy), MISS_ERROR)  # [S] metres
     final = ref_frame[g] % BLOCK_FRAMES == BLOCK_FRAMES - 1  # [S], 6th frame of its block
 
+    classes = APOLLOSCAPE.metric_classes
     out_ade: dict[str, float] = {}
     out_fde: dict[str, float] = {}
-    for name, (types, _) in METRIC_CLASSES.items():
+    for name, (types, _) in classes.items():
         in_class = np.isin(ref_type[g], [int(t) for t in types])  # [S]
         out_ade[name] = _pooled_mean(error[in_class])
         out_fde[name] = _pooled_mean(error[in_class & final])
-    weights = {name: w for name, (_, w) in METRIC_CLASSES.items()}
+    weights = {name: w for name, (_, w) in classes.items()}
     return {
-        "wsade": sum(weights[c] * out_ade[c] for c in METRIC_CLASSES),
-        "wsfde": sum(weights[c] * out_fde[c] for c in METRIC_CLASSES),
+        "wsade": sum(weights[c] * out_ade[c] for c in classes),
+        "wsfde": sum(weights[c] * out_fde[c] for c in classes),
         "ade": out_ade,
         "fde": out_fde,
     }
@@ -329,58 +329,7 @@ def write_considered(path: str | os.PathLike[str], ids: Iterable[Iterable[int]])
     atomic_write_text(path, "".join(lines), fsync=True)  # a file users submit
 
 
-# ------------------------------------------------------------------------------------- submission and table
-#: Table I, ApolloScape test set (public leaderboard): ADE/FDE per class and weighted sums, metres.
-APOLLOSCAPE_TABLE: Final[dict[str, dict[str, float]]] = {
-    "StarNet": {
-        "ade_vehicle": 2.38, "ade_pedestrian": 0.78, "ade_bicycle": 1.86, "wsade": 1.34,
-        "fde_vehicle": 4.28, "fde_pedestrian": 1.51, "fde_bicycle": 3.46, "wsfde": 2.49,
-    },
-    "TrafficPredict": {
-        "ade_vehicle": 7.94, "ade_pedestrian": 7.18, "ade_bicycle": 12.88, "wsade": 8.58,
-        "fde_vehicle": 12.77, "fde_pedestrian": 11.12, "fde_bicycle": 22.79, "wsfde": 24.22,
-    },
-    "LSTM": {
-        "ade_vehicle": 2.88, "ade_pedestrian": 0.94, "ade_bicycle": 2.09, "wsade": 1.58,
-        "fde_vehicle": 5.25, "fde_pedestrian": 1.84, "fde_bicycle": 3.87, "wsfde": 2.97,
-    },
-    "CV": {
-        "ade_vehicle": 2.59, "ade_pedestrian": 0.81, "ade_bicycle": 2.17, "wsade": 1.47,
-        "fde_vehicle": 4.64, "fde_pedestrian": 1.58, "fde_bicycle": 4.02, "wsfde": 2.73,
-    },
-    "UST": {
-        "ade_vehicle": 2.10, "ade_pedestrian": 0.75, "ade_bicycle": 1.77, "wsade": 1.24,
-        "fde_vehicle": 3.65, "fde_pedestrian": 1.44, "fde_bicycle": 3.14, "wsfde": 2.25,
-    },
-}  # fmt: skip
-
-TABLE_COLUMNS: tuple[tuple[str, str], ...] = (
-    ("ade_vehicle", "ADE veh"),
-    ("ade_pedestrian", "ADE ped"),
-    ("ade_bicycle", "ADE bic"),
-    ("wsade", "WSADE"),
-    ("fde_vehicle", "FDE veh"),
-    ("fde_pedestrian", "FDE ped"),
-    ("fde_bicycle", "FDE bic"),
-    ("wsfde", "WSFDE"),
-)
-
-
-def apolloscape_table(records: list[dict[str, Any]]) -> Table:
-    """Paper Table I (published, ApolloScape test leaderboard) with our measured rows below."""
-    t = Table(title="Table I - ApolloScape trajectory (m); published rows are the paper's test leaderboard")
-    t.add_column("method")
-    t.add_column("source")
-    for _, label in TABLE_COLUMNS:
-        t.add_column(label, justify="right")
-    for name, row in APOLLOSCAPE_TABLE.items():
-        t.add_row(name, "published: test leaderboard", *(fmt(row[k]) for k, _ in TABLE_COLUMNS), style="dim")
-    for r in latest_by_model(records):
-        m = r.get("metrics", {})
-        t.add_row(r.get("model", "?"), source(r), *(fmt(m.get(k)) for k, _ in TABLE_COLUMNS))
-    return t
-
-
+# ------------------------------------------------------------------------------------------------ submission
 def write_submission(world: np.ndarray, prob: np.ndarray, meta: Any, spec: Any, out_dir: Path) -> list[Path]:
     """The official 5-column result file (6 future frames per test sequence) plus considered_objects.txt."""
     rec = meta.column("recording").to_pylist()

@@ -1,4 +1,4 @@
-"""ApolloScape-format writers of the built-in synthetic traffic (:mod:`ust_bench.data.traffic`): the embedded
+"""ApolloScape-format writers of the built-in synthetic traffic (:mod:`ust_bench.datasets.traffic`): the embedded
 default data of ``make demo`` and the tests.
 
 Format (dataset-api ``trajectory_prediction/readme.md``): 10 space-separated fields ``frame_id object_id
@@ -19,8 +19,8 @@ from typing import Final
 import numpy as np
 
 from ust_bench.atomic import atomic_write_text
-from ust_bench.data.traffic import KIND_FOLLOWER, SIM_DT, SceneTracks, random_scene_config, simulate
 from ust_bench.datasets.apolloscape.spec import APOLLOSCAPE
+from ust_bench.datasets.traffic import KIND_FOLLOWER, SIM_DT, SceneTracks, random_scene_config, simulate
 
 FRAME_DT: Final[float] = APOLLOSCAPE.dt  # s; ApolloScape's 2 Hz
 FRAME_STRIDE: Final[int] = round(FRAME_DT / SIM_DT)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from typing import Final
 
+from ust_bench.data.entry import FoldTable
 from ust_bench.data.spec import AgentType, DatasetSpec
 
 #: The raw files have no class column; every row is a pedestrian, given this one raw code.
@@ -52,4 +53,39 @@ ETHUCY: Final = DatasetSpec(
     primary_metric="ade",  # on the validation cut of the training scenes, never the test scene
     folds=tuple(TEST_FILES),
     num_modes=NUM_SAMPLES,
+)
+
+#: Social-GAN (Gupta et al., CVPR 2018) Table 1, 12-step (4.8 s) ADE / FDE in metres, as quoted in issue 11:
+#: eth, hotel, univ, zara1, zara2, avg.
+PUBLISHED: Final[dict[str, tuple[str, tuple[tuple[float, float], ...]]]] = {
+    "Linear": ("deterministic", ((1.33, 2.94), (0.39, 0.72), (0.82, 1.59), (0.62, 1.21), (0.77, 1.48), (0.79, 1.59))),
+    "LSTM": ("deterministic", ((1.09, 2.41), (0.86, 1.91), (0.61, 1.31), (0.41, 0.88), (0.52, 1.11), (0.70, 1.52))),
+    "S-LSTM": ("deterministic", ((1.09, 2.35), (0.79, 1.76), (0.67, 1.40), (0.47, 1.00), (0.56, 1.17), (0.72, 1.54))),
+    "SGAN-20V-20": (
+        "best of 20, per window",
+        ((0.81, 1.52), (0.72, 1.61), (0.60, 1.26), (0.34, 0.69), (0.42, 0.84), (0.58, 1.18)),
+    ),
+}
+#: Our protocols: row label -> the (ADE, FDE) metric keys of a record.
+PROTOCOLS: Final[dict[str, tuple[str, str]]] = {
+    "deterministic": ("ade", "fde"),
+    "1 sample": ("ade", "fde"),
+    "best of 20, per window": ("min_ade_20", "min_fde_20"),
+    "best of 20, per pedestrian": ("min_ade_20_ped", "min_fde_20_ped"),
+}
+
+#: Social-GAN's Table 1 beside ours, as ``table`` shows it. Each row names its protocol: *deterministic* (one
+#: prediction per pedestrian), *best of 20 per window* (Social-GAN's ``evaluate_model.py``: per window the sample
+#: with the lowest error summed over its pedestrians) or *best of 20 per pedestrian* (the later papers' reading).
+#: Our rows come from ``eval ethucy --split <fold>`` records (one per test scene); a model with several samples
+#: (its best of 20 below its first sample's error on some scene) shows its first sample and both bests.
+PAPER_TABLE: Final = FoldTable(
+    title="ETH/UCY (Social-GAN protocol), ADE / FDE in m over 12 steps (4.8 s); AVG = mean of the 5 scenes",
+    folds=ETHUCY.folds,
+    published=PUBLISHED,
+    published_source="published: Social-GAN Table 1",
+    protocols=PROTOCOLS,
+    deterministic=("deterministic",),
+    sampled=("1 sample", "best of 20, per window", "best of 20, per pedestrian"),
+    sampled_when=("min_ade_20", "ade"),
 )

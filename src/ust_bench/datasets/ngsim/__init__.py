@@ -4,8 +4,8 @@ at 5 Hz, split by vehicle id within each file, UST's Lane_ID-box context (``--co
 
 Everything that knows NGSIM's format lives in this folder: ``reader.py`` (the raw trajectory text, feet to
 metres once), ``highway.py`` (windowing in Lane_ID boxes), ``store.py`` (the lazily cut prepared form),
-``synthetic.py`` (the embedded default's writer) and ``leaderboard.py`` (Table III). This module builds the
-registry entry and imports nothing heavy.
+``synthetic.py`` (the embedded default's writer) and ``spec.py`` (the protocol's facts and Table III as data).
+This module builds the registry entry and imports nothing heavy.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from typing import Any
 
 from ust_bench.data.entry import DatasetEntry, Lazy, Leaderboard, PreparedStore, Reader, WindowingParams
 from ust_bench.data.spec import DatasetSpec
-from ust_bench.datasets.ngsim.spec import CONTEXT_FT, NGSIM
+from ust_bench.datasets.ngsim.spec import CONTEXT_FT, NGSIM, PAPER_TABLE
 
 _READER = "ust_bench.datasets.ngsim.reader"
 _STORE = "ust_bench.datasets.ngsim.store"
@@ -91,6 +91,6 @@ ENTRY = DatasetEntry(
     spec=NGSIM,
     reader=Reader(Lazy(_READER, "discover"), Lazy(_READER, "split_files"), None),
     store=HighwayStore(),
-    leaderboard=Leaderboard(table=Lazy("ust_bench.datasets.ngsim.leaderboard", "ngsim_table")),
+    leaderboard=Leaderboard(table=PAPER_TABLE),
     display="NGSIM US-101 / I-80: 5 Hz, 3 s observed, 5 s predicted, RMSE at 1-5 s (Table III)",
 )

@@ -1,7 +1,8 @@
 """The built-in synthetic traffic generator, format-free: the embedded default data of ``make demo``.
 
-It simulates an urban street scene in world metres at 10 Hz; each dataset's ``synthetic.py`` writes it in that
-dataset's raw format (ApolloScape's text files, Argoverse's CSVs and vector maps). The point of the
+It simulates an urban street scene in world metres at 10 Hz; the dataset writers that share it
+(``datasets/apolloscape/synthetic.py``, ``datasets/argoverse/synthetic.py``) write it in their raw formats
+(ApolloScape's text files, Argoverse's CSVs and vector maps), so it sits beside them. The point of the
 scene is the paper's claim (section I and III): agents interact, so a model that sees the whole spatio-temporal
 context can predict what a constant-velocity extrapolation, or a model of the target's own history, cannot.
 
