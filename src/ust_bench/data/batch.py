@@ -32,6 +32,8 @@ class Batch:
         has_oracle: [B] bool, whether ``oracle_lane`` exists, or None.
         group: [B] int64 scene id within the split (samples sharing recording and last observed frame: one
             Social-GAN window on ETH/UCY), for per-scene metrics; None when the data carries none.
+        noise_key: [B] int64 a hash of each sample's identity (recording, track, frame), which seeds a stochastic
+            decoder's evaluation noise (``models/decoders/base.py: mode_noise``); None when the data carries none.
     """
 
     points: torch.Tensor
@@ -49,6 +51,7 @@ class Batch:
     oracle_lane: torch.Tensor | None = None
     has_oracle: torch.Tensor | None = None
     group: torch.Tensor | None = None
+    noise_key: torch.Tensor | None = None
 
     @property
     def batch_size(self) -> int:

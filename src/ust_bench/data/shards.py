@@ -587,7 +587,22 @@ def concat_splits(parts: list[SplitArrays]) -> SplitArrays:
         origin=np.concatenate([p.origin for p in parts]),
         heading=np.concatenate([p.heading for p in parts]),
         meta=pa.concat_tables([p.meta for p in parts]),
+        lanes=_concat_lanes([p.lanes for p in parts]),
         group=_concat_groups([p.group for p in parts]),
+    )
+
+
+def _concat_lanes(parts: list[LaneArrays | None]) -> LaneArrays | None:
+    """The lane tables of concatenated splits, each padded to the widest candidate count (None if any lacks one)."""
+    if any(p is None for p in parts):
+        return None
+    width = max(p.lanes.shape[1] for p in parts)  # L
+    padded = [np.pad(p.lanes, ((0, 0), (0, width - p.lanes.shape[1]), (0, 0), (0, 0))) for p in parts]  # [N, L, S, 2]
+    return LaneArrays(
+        lanes=np.concatenate(padded),
+        num_lanes=np.concatenate([p.num_lanes for p in parts]),
+        oracle=np.concatenate([p.oracle for p in parts]),
+        has_oracle=np.concatenate([p.has_oracle for p in parts]),
     )
 
 

@@ -91,6 +91,40 @@ def history_state(hist: torch.Tensor, hist_mask: torch.Tensor) -> tuple[torch.Te
     return state, last_pos
 
 
+def mode_noise(
+    batch: Batch,
+    shape: tuple[int, int],
+    *,
+    training: bool,
+    generator: torch.Generator | None,
+    like: torch.Tensor,
+) -> torch.Tensor:
+    """[B, *shape] standard-normal noise for the stochastic decoders' modes.
+
+    In training, and whenever a ``generator`` is given or the batch carries no ``noise_key``, the draws come from
+    that generator (or the global one). At evaluation with keys, each sample's draws are a function of its own key
+    alone (a generator seeded by it), so a sample's modes do not depend on the batch it is in: ``--split all``
+    scores every sample exactly as its own split does, and evaluation is repeatable.
+
+    Args:
+        batch: the batch (``noise_key [B]`` when the dataset gives one).
+        shape: (modes, noise width).
+        training: the module's mode.
+        generator: an explicit RNG (tests, export checks).
+        like: a tensor whose device and dtype the noise takes.
+    """
+    b = batch.batch_size
+    keys = batch.noise_key
+    if training or generator is not None or keys is None:
+        return torch.randn(b, *shape, generator=generator, device=like.device, dtype=like.dtype)
+    out = torch.empty((b, *shape), dtype=like.dtype)
+    g = torch.Generator()
+    for i, key in enumerate(keys.tolist()):
+        g.manual_seed(key)
+        out[i] = torch.randn(shape, generator=g, dtype=like.dtype)
+    return out.to(like.device)
+
+
 class Decoder(nn.Module, ABC):
     """Base class of the registry's decoders.
 

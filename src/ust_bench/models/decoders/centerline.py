@@ -58,7 +58,7 @@ from ust_bench.data.batch import Batch
 from ust_bench.data.schema import F_VX, F_VY, F_X, F_Y
 from ust_bench.geometry import from_frenet, to_frenet
 from ust_bench.losses import masked_l2, variety_loss
-from ust_bench.models.decoders.base import STATE_DIM, Decoder, Prediction, target_state
+from ust_bench.models.decoders.base import STATE_DIM, Decoder, Prediction, mode_noise, target_state
 from ust_bench.models.decoders.lstm import LSTMTrunk
 from ust_bench.models.layers import last_observed_state, pad_points
 
@@ -437,7 +437,7 @@ class CenterlineDecoder(Decoder):
         r = ctx.shape[0]
         state, last_pos = target_state(fb)  # [R, 5], [R, 2]
         n_fill = k - 1
-        z = torch.randn(b, n_fill, self.noise_dim, generator=generator, device=ctx.device, dtype=ctx.dtype)
+        z = mode_noise(batch, (n_fill, self.noise_dim), training=self.training, generator=generator, like=ctx)
         z = z * self.noise_scale  # [B, K-1, Z]
         lane_in = [ctx, ctx.new_zeros(r, self.noise_dim)] + ([state] if self.use_state else [])
         fill_in = [ctx[:b, None].expand(-1, n_fill, -1), z]  # slot 0's pairs are rows 0..B-1 (FramePlan.src)

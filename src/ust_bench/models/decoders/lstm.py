@@ -20,11 +20,12 @@ from typing import Any, Final
 import torch
 from torch import nn
 
+from ust_bench import registry
 from ust_bench.data.batch import Batch
 from ust_bench.losses import masked_l2
 from ust_bench.models.decoders.base import STATE_DIM, ContextDecoder, Prediction, history_state
 
-OUTPUTS: Final[tuple[str, ...]] = ("displacement", "residual", "position")
+OUTPUTS: Final[tuple[str, ...]] = registry.DEC_OUTPUTS
 
 
 class LSTMTrunk(nn.Module):

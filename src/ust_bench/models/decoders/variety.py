@@ -9,7 +9,8 @@ Design:
 - all K samples are decoded in one batched pass over ``[B * K, ...]`` rows by the same LSTM trunk as the ``lstm``
   decoder;
 - training: :func:`ust_bench.losses.variety_loss` (best of K by masked ADE);
-- noise is sampled at evaluation too (that is what makes the K outputs differ); pass ``generator=`` to
+- noise is sampled at evaluation too (that is what makes the K outputs differ), each sample's from its own key
+  (:func:`~ust_bench.models.decoders.base.mode_noise`: independent of the batch); pass ``generator=`` to
   :meth:`VarietyDecoder.forward` for reproducible samples;
 - ``prob`` is None: the K outputs are equally likely draws, not ranked modes (metrics treat None as uniform).
 """
@@ -22,7 +23,7 @@ import torch
 
 from ust_bench.data.batch import Batch
 from ust_bench.losses import variety_loss
-from ust_bench.models.decoders.base import STATE_DIM, ContextDecoder, Prediction, history_state
+from ust_bench.models.decoders.base import STATE_DIM, ContextDecoder, Prediction, history_state, mode_noise
 from ust_bench.models.decoders.lstm import LSTMTrunk
 
 
@@ -90,7 +91,8 @@ class VarietyDecoder(ContextDecoder):
             ``traj [B, K, Tf, 2]``, ``prob`` None.
         """
         b, k = context.shape[0], self.num_modes
-        z = torch.randn(b, k, self.noise_dim, generator=generator, device=context.device, dtype=context.dtype)
+        z = mode_noise(batch, (k, self.noise_dim), training=self.training, generator=generator, like=context)
+        assert z.shape[0] == b  # [B, K, Z]
         return Prediction(traj=self.decode_tensors(context, batch.hist, batch.hist_mask, z))  # [B, K, Tf, 2]
 
     def decode_tensors(
