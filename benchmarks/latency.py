@@ -52,6 +52,7 @@ from ust_bench.bench.runner import (  # noqa: E402
     predictor_with_data,
     train,
 )
+from ust_bench.config import TrainConfig  # noqa: E402
 from ust_bench.data.batch import Batch  # noqa: E402
 from ust_bench.models.export import quiet_jit  # noqa: E402
 from ust_bench.paths import real_data_root  # noqa: E402
@@ -65,8 +66,8 @@ def tiny_checkpoint(decoder: str, workdir: Path) -> Path:
     dm = make_datamodule("apolloscape", raw, None, cache=workdir / "cache")
     dm.prepare_data()
     dm.setup()
-    kw = {"decoder": decoder, "target_branch": True, "dec_output": "residual"}
-    return train(dm, workdir / "run", epochs=1, limit_train_batches=5, progress=False, model_kw=kw).best
+    cfg = TrainConfig(dataset="apolloscape", decoder=decoder, epochs=1, limit_train_batches=5)
+    return train(dm, workdir / "run", cfg, progress=False).best
 
 
 def batches_of(ds: Any, size: int, count: int) -> list[Batch]:

@@ -12,7 +12,7 @@ import torch
 
 from conftest import pack, random_batch
 from ust_bench.bench.ablate import ABLATIONS, CLEAN_DECODER, ablation_table, parse_seeds, refinement_curve, run_ablation
-from ust_bench.bench.tables import SeedMean, fmt, latest_by_model, table_rows, to_csv, to_markdown
+from ust_bench.bench.tables import SeedMean, fmt, latest_by_model, paper_table, table_rows, to_csv, to_markdown
 from ust_bench.data.batch import Batch
 from ust_bench.data.schema import F_HAS_VEL, F_T, F_VX, F_VY
 from ust_bench.datasets import DATASETS
@@ -109,7 +109,7 @@ def test_paper_tables_pool_seeds_and_leave_ablations_out() -> None:
     assert len(rows) == 1 and rows[0]["seeds"] == [0, 1]
     ade = rows[0]["metrics"]["ade"]
     assert isinstance(ade, SeedMean) and fmt(ade) == "1.100 ± 0.141"
-    table = DATASETS["argoverse"].leaderboard.table(recs)
+    table = paper_table(DATASETS["argoverse"].leaderboard.table, recs)
     assert "1.100 ± 0.141" in to_csv(table) and "9.000" not in to_csv(table)
 
 

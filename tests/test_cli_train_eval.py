@@ -27,10 +27,11 @@ from ust_bench import paths
 from ust_bench.bench import runner
 from ust_bench.bench.records import read_records
 from ust_bench.cli import app
+from ust_bench.config import TrainConfig
 from ust_bench.data.datamodule import PointSetDataModule
-from ust_bench.data.spec import METRIC_CLASSES
 from ust_bench.datasets import DATASETS
-from ust_bench.datasets.apolloscape.leaderboard import APOLLOSCAPE_TABLE, read_apolloscape_rows, score_apolloscape
+from ust_bench.datasets.apolloscape.leaderboard import read_apolloscape_rows, score_apolloscape
+from ust_bench.datasets.apolloscape.spec import APOLLOSCAPE_TABLE, METRIC_CLASSES
 from ust_bench.datasets.apolloscape.synthetic import write_apolloscape, write_apolloscape_test
 from ust_bench.datasets.ngsim.synthetic import write_ngsim
 from ust_bench.models.decoders import DECODERS
@@ -67,10 +68,8 @@ def checkpoint(data: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) 
     result = runner.train(
         dm,
         tmp_path_factory.mktemp("run"),
-        epochs=1,
+        TrainConfig(dataset="apolloscape", epochs=1, limit_train_batches=2, width=32, hidden=32),
         progress=False,
-        limit_train_batches=2,
-        model_kw={"width": 32, "hidden": 32},
     )
     return result.best
 
@@ -162,8 +161,9 @@ def test_final_fit_trains_on_train_and_val_and_keeps_the_last_epoch(data: dict[s
     assert state["global_step"] == math.ceil((n_train + n_val) / 64)
     model = Forecaster.load_from_checkpoint(printed)
     assert model.hparams["final_fit"] is True
-    both = runner.class_weights("wsade", dm.manifest, ["train", "val"])
-    assert model.hparams["type_weights"] == both != runner.class_weights("wsade", dm.manifest)
+    classes = dm.spec.metric_classes
+    both = runner.class_weights("wsade", dm.manifest, ["train", "val"], classes)
+    assert model.hparams["type_weights"] == both != runner.class_weights("wsade", dm.manifest, classes=classes)
     rotated, plain = (apollo_dm(data, final_fit=True, augment_rotation=flag).dataset("train") for flag in (True, False))
     for i in (0, n_train + 1):  # a training and a validation window, both trained on and both rotated
         a, b = rotated.__getitems__([i]).points, plain.__getitems__([i]).points  # [P, F]

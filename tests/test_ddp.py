@@ -21,6 +21,7 @@ import torch
 from torch.utils.data import DataLoader, DistributedSampler
 
 from ust_bench.bench import runner
+from ust_bench.config import TrainConfig
 from ust_bench.data.datamodule import PointSetDataModule
 from ust_bench.data.dataset import ContiguousShardSampler, identity_collate
 from ust_bench.datasets import DATASETS
@@ -71,12 +72,10 @@ def ddp_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[runner.TrainResul
     result = runner.train(
         datamodule(raw, cache),
         root / "run",
-        epochs=1,
-        devices=WORLD,
-        strategy="ddp_spawn",
+        TrainConfig(
+            dataset="apolloscape", epochs=1, devices=str(WORLD), strategy="ddp_spawn", limit_train_batches=2, **SMALL
+        ),
         progress=False,
-        limit_train_batches=2,
-        model_kw=SMALL,
     )
     return result, raw, cache
 

@@ -18,6 +18,7 @@ from conftest import require_data
 from ust_bench.bench import runner
 from ust_bench.bench.records import read_records
 from ust_bench.cli import app
+from ust_bench.config import TrainConfig
 from ust_bench.data.schema import F_IS_TARGET
 from ust_bench.datasets.apolloscape.synthetic import write_apolloscape
 
@@ -68,10 +69,8 @@ def test_a_recorded_context_range_of_zero_is_honoured(tmp_path: Path) -> None:
     dm = runner.make_datamodule("apolloscape", [raw], None, context_range=0.0)
     dm.prepare_data()
     dm.setup()
-    result = runner.train(
-        dm, tmp_path / "run", epochs=1, progress=False, limit_train_batches=1,
-        model_kw={"width": 16, "hidden": 16, "context_range": dm.context_option()},
-    )  # fmt: skip
+    cfg = TrainConfig(dataset="apolloscape", epochs=1, limit_train_batches=1, width=16, hidden=16, context_range=0.0)
+    result = runner.train(dm, tmp_path / "run", cfg, progress=False)
     model, name, info, eval_dm = runner.predictor_with_data("apolloscape", result.best, None, [raw], None)
     assert info["hparams"]["context_range"] == 0.0
     assert eval_dm.params.context_range == 0.0 and name == "UST without context"

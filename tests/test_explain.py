@@ -29,6 +29,7 @@ from ust_bench.bench.explain import (
     ust_of,
 )
 from ust_bench.bench.partition import plot_partition, plot_partition_summary, write_partition_figures
+from ust_bench.config import TrainConfig
 from ust_bench.data.batch import Batch
 from ust_bench.data.datamodule import PointSetDataModule
 from ust_bench.data.schema import F_IS_TARGET, F_T, F_X, F_Y, NUM_POINT_FIELDS
@@ -199,10 +200,8 @@ def prepared(tmp_path_factory: pytest.TempPathFactory) -> tuple[PointSetDataModu
     result = runner.train(
         dm,
         root / "run",
-        epochs=1,
+        TrainConfig(dataset=dm.spec.name, epochs=1, limit_train_batches=2, width=WIDTH, hidden=16),
         progress=False,
-        limit_train_batches=2,
-        model_kw={"width": WIDTH, "hidden": 16, "target_branch": True},
     )
     return dm, result.best
 

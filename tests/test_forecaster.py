@@ -29,10 +29,12 @@ import torch
 
 from conftest import require_data
 from ust_bench.bench import runner
+from ust_bench.config import TrainConfig
 from ust_bench.data.batch import Batch
 from ust_bench.data.datamodule import PointSetDataModule
-from ust_bench.data.spec import METRIC_CLASSES, NUM_AGENT_TYPES, AgentType
+from ust_bench.data.spec import NUM_AGENT_TYPES, AgentType
 from ust_bench.datasets import DATASETS
+from ust_bench.datasets.apolloscape.spec import METRIC_CLASSES
 from ust_bench.datasets.apolloscape.synthetic import write_apolloscape
 from ust_bench.datasets.ethucy.synthetic import write_ethucy
 from ust_bench.datasets.ngsim.synthetic import write_ngsim
@@ -237,7 +239,7 @@ def test_cli_wsade_type_weights_follow_the_leaderboard_weights(raw_root: Path, c
 
     dm = make_dm("apolloscape", raw_root, cache_root)
     per_type = dm.manifest["splits"]["train"]["per_type"]
-    w = parse_type_weights(type_weights_arg("wsade", dm.manifest))
+    w = parse_type_weights(type_weights_arg("wsade", dm.manifest, classes=dm.spec.metric_classes))
     count = {t: per_type[AgentType(t).name.lower()] for t in range(NUM_AGENT_TYPES)}
     total = sum(count.values())
     assert w[int(AgentType.OTHER)] == 0.0
@@ -257,16 +259,8 @@ def train_small(
 ) -> runner.TrainResult:
     """Two training batches of 64 per epoch, with rotation augmentation (so its seeding is tested too)."""
     dm = make_dm("apolloscape", raw_root, cache_root, batch_size=64, augment_rotation=True, seed=seed)
-    return runner.train(
-        dm,
-        run_dir,
-        epochs=epochs,
-        seed=seed,
-        resume=resume,
-        progress=False,
-        limit_train_batches=2,
-        model_kw=SMALL,
-    )
+    cfg = TrainConfig(dataset="apolloscape", epochs=epochs, seed=seed, limit_train_batches=2, **SMALL)
+    return runner.train(dm, run_dir, cfg, resume=resume, progress=False)
 
 
 def state_dict(path: Path) -> dict[str, torch.Tensor]:
@@ -330,8 +324,8 @@ def test_last_checkpoint_is_the_last_epoch_when_it_does_not_improve(
     epoch's validation equals the first's, so ``best.ckpt`` stays at epoch 0 while ``last.ckpt`` moves to epoch 1
     (Lightning's own ``save_last`` would have left it at epoch 0 too, and ``--resume`` would have gone back there)."""
     dm = make_dm("apolloscape", raw_root, cache_root, batch_size=64)
-    kw = SMALL | {"network": "lstm", "lr": 0.0}
-    result = runner.train(dm, tmp_path / "run", epochs=2, progress=False, limit_train_batches=2, model_kw=kw)
+    cfg = TrainConfig(dataset="apolloscape", epochs=2, limit_train_batches=2, network="lstm", lr=0.0, **SMALL)
+    result = runner.train(dm, tmp_path / "run", cfg, progress=False)
     scores = [float(r["val/wsade"]) for r in val_rows(tmp_path / "run")]
     assert len(scores) == 2 and scores[0] == scores[1]
     best = torch.load(result.best, map_location="cpu", weights_only=False)
@@ -356,9 +350,8 @@ def test_resumed_run_equals_an_uninterrupted_one(raw_root: Path, cache_root: Pat
 
     def run(run_dir: Path, epochs: int, resume: bool = False) -> runner.TrainResult:
         dm = make_dm("apolloscape", raw_root, cache_root, batch_size=64, seed=0, augment_rotation=noisy)
-        return runner.train(
-            dm, run_dir, epochs=epochs, seed=0, resume=resume, progress=False, limit_train_batches=2, model_kw=model_kw
-        )
+        cfg = TrainConfig(dataset="apolloscape", epochs=epochs, seed=0, limit_train_batches=2, **model_kw)
+        return runner.train(dm, run_dir, cfg, resume=resume, progress=False)
 
     straight = state_dict(run(tmp_path / "straight", 2).last)
     run(tmp_path / "resumed", 1)

@@ -29,6 +29,7 @@ from ust_bench.bench.robustness import (
     robustness_root,
     run_robustness,
 )
+from ust_bench.config import TrainConfig
 from ust_bench.data.datamodule import PointSetDataModule
 from ust_bench.data.dataset import PointSetDataset, gather_batch
 from ust_bench.data.perturb import (
@@ -507,9 +508,8 @@ def test_ust_trained_with_drop_augmentation_feels_both_perturbations(
     aug = PointSetDataModule(DATASETS["apolloscape"], raw=raw, cache_root=dm.cache_root, augment_drop=0.3, workers=1)
     aug.prepare_data()
     aug.setup()
-    result = runner.train(
-        aug, tmp_path / "run", epochs=1, progress=False, limit_train_batches=2, model_kw={"width": 16, "hidden": 16}
-    )
+    cfg = TrainConfig(dataset="apolloscape", epochs=1, limit_train_batches=2, width=16, hidden=16)
+    result = runner.train(aug, tmp_path / "run", cfg, progress=False)
     records = run_robustness(
         "apolloscape",
         checkpoint=result.best,

@@ -20,11 +20,12 @@ from rich.table import Table
 
 from ust_bench import paths, registry
 from ust_bench.bench.ablate import ABLATIONS
+from ust_bench.config import DemoConfig, EvalConfig
 from ust_bench.datasets import DATASETS
 from ust_bench.errors import InputError
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="UST trajectory-prediction benchmark.")
-console = Console(stderr=True)
+console = Console(stderr=True, soft_wrap=True)  # a path in a message is never cut in two
 stdout = Console() if sys.stdout.isatty() else Console(width=180)  # pipes and logs get whole tables
 
 # str Enums built from the registries, so the CLI cannot drift from the code.
@@ -35,6 +36,8 @@ BaselineName = enum.Enum("BaselineName", {k: k for k, (_, t) in registry.BASELIN
 MetricName = enum.Enum("MetricName", {k: k for k in registry.METRICS}, type=str)
 ExportFormat = enum.Enum("ExportFormat", {k: k for k in registry.EXPORT_FORMATS}, type=str)
 AblationName = enum.Enum("AblationName", {k: k for k in ABLATIONS}, type=str)
+DecOutput = enum.Enum("DecOutput", {k: k for k in registry.DEC_OUTPUTS}, type=str)
+Schedule = enum.Enum("Schedule", {k: k for k in registry.SCHEDULES}, type=str)
 #: Datasets whose leaderboard has an official file scorer (``score``).
 ScoreFormat = enum.Enum(
     "ScoreFormat", {k: k for k, e in DATASETS.items() if e.leaderboard and e.leaderboard.score}, type=str
@@ -62,6 +65,14 @@ _FOLD_DATASETS = _who(lambda e: bool(e.spec.folds))
 FoldOpt = Annotated[
     str | None, typer.Option(help=f"{_FOLD_DATASETS}: the cross-validation fold (its test scene is held out)")
 ]
+CheckpointOpt = Annotated[
+    Path | None, typer.Option(help="a trained checkpoint, or a run directory (its best checkpoint)")
+]
+EnsembleOpt = Annotated[
+    list[Path] | None,
+    typer.Option("--ensemble", help="further checkpoints averaged with --checkpoint's prediction (repeatable)"),
+]
+RotationsOpt = Annotated[int, typer.Option(min=1, help="test-time rotation averaging over this many angles (1: off)")]
 GtOpt = Annotated[
     Path | None, typer.Option(help="score --raw (the test input) against this ground truth, official scorer")
 ]
@@ -70,10 +81,22 @@ ConsideredOpt = Annotated[Path | None, typer.Option(help=_scorer_help("considere
 USER_ERRORS = (InputError, FileNotFoundError, FileExistsError, KeyError, ValueError)
 
 
+def _version(value: bool) -> None:
+    if value:
+        from ust_bench import __version__
+
+        print(f"ust-bench {__version__}")
+        raise typer.Exit(0)
+
+
 @app.callback()
-def root() -> None:
+def root(
+    version: Annotated[
+        bool, typer.Option("--version", callback=_version, is_eager=True, help="print the version and exit")
+    ] = False,
+) -> None:
     """UST trajectory-prediction benchmark: prepare, train, eval, robustness, compare, predict, export, score,
-    explain, ablate, reproduce, table, plot, demo."""
+    explain, ablate, reproduce, table, plot, demo, runs, info."""
 
 
 def dumps(obj: object) -> str:
@@ -93,13 +116,24 @@ def dumps(obj: object) -> str:
     return json.dumps(clean(obj), allow_nan=False)
 
 
+def _error_line(message: str) -> None:
+    """``error: <message>`` as exactly one line on stderr, whatever the terminal width or pipe."""
+    one_line = " ".join(str(message).split())
+    sys.stderr.write(f"error: {one_line}\n")
+    sys.stderr.flush()
+
+
 def fail(message: str, code: int = 2) -> None:
-    console.print(f"[bold red]error:[/] {escape(message)}")  # escape: "[field]" is not rich markup
+    """Print the one-line error and exit with ``code`` (2: a user error)."""
+    _error_line(message)
     raise typer.Exit(code)
 
 
-def _message(e: Exception) -> str:
-    return e.args[0] if isinstance(e, KeyError) and e.args else str(e)
+def _message(e: BaseException) -> str:
+    """The user-facing text of an error: a KeyError's own message (not its repr), else ``str(e)``."""
+    if isinstance(e, KeyError) and e.args:
+        return str(e.args[0])
+    return str(e) or type(e).__name__
 
 
 def _progress() -> Progress:
@@ -110,7 +144,8 @@ def _progress() -> Progress:
         TimeElapsedColumn(),
         TextColumn("{task.fields[file]}"),
         console=console,
-        transient=False,
+        transient=True,  # no half-drawn bar stays behind an error; results follow on stdout
+        disable=not console.is_terminal,  # a pipe or a log gets no bar (it would leave an empty line)
     )
 
 
@@ -211,53 +246,80 @@ def render_manifest(manifest: dict, directory: Path, reused: bool, seconds: floa
 # ---------------------------------------------------------------------------------------------------------------
 
 
+def _default(name: str) -> str:
+    """``default: the dataset's recipe, else <the code's default>`` for a train option's help."""
+    from ust_bench.config import TrainConfig
+
+    value = getattr(TrainConfig, name)
+    fallback = "the dataset's own" if value is None else value
+    return f"default: the dataset's recipe, else {fallback}"
+
+
+def _opt(name: str, text: str, **kw: Any) -> Any:
+    return typer.Option(help=f"{text} ({_default(name)})", show_default=False, **kw)
+
+
 @app.command("train")
 def train_cmd(
     dataset: Annotated[DatasetName, typer.Argument()],
     raw: RawOpt = None,
     data: DataOpt = None,
     map_dir: MapOpt = None,
-    decoder: Annotated[DecoderName, typer.Option(help="UST decoder")] = "lstm",
-    network: Annotated[NetworkName, typer.Option(help="ust, or a trainable baseline")] = "ust",
-    epochs: Annotated[int, typer.Option(help="epochs (paper: 50)")] = 50,
-    batch_size: Annotated[int, typer.Option(help="batch size (paper: 128)")] = 128,
-    lr: Annotated[float, typer.Option(help="Adam learning rate (paper: 3e-4)")] = 3e-4,
-    seed: Annotated[int, typer.Option()] = 0,
-    out: Annotated[Path | None, typer.Option("--out", help="run directory")] = None,
+    decoder: Annotated[DecoderName | None, _opt("decoder", "UST decoder")] = None,
+    network: Annotated[NetworkName | None, _opt("network", "ust, or a trainable baseline")] = None,
+    epochs: Annotated[int | None, _opt("epochs", "epochs (paper: 50)", min=1)] = None,
+    batch_size: Annotated[int | None, _opt("batch_size", "batch size (paper: 128)", min=1)] = None,
+    lr: Annotated[float | None, _opt("lr", "Adam learning rate (paper: 3e-4)")] = None,
+    seed: Annotated[int | None, _opt("seed", "seeds the model, the data order and the augmentation")] = None,
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            "--out", help="run directory (default: runs/<dataset>-<network>-<decoder>-s<seed> under the home)"
+        ),
+    ] = None,  # fmt: skip
     resume: Annotated[bool, typer.Option(help="continue the run in --out from its last checkpoint")] = False,
-    devices: Annotated[str, typer.Option(help="Lightning devices")] = "1",
-    num_nodes: Annotated[int, typer.Option(help="Lightning num_nodes")] = 1,
-    strategy: Annotated[str, typer.Option(help="Lightning strategy (auto, ddp, ...)")] = "auto",
-    context_range: Annotated[float | None, typer.Option(help=_CONTEXT_HELP)] = None,
-    align_heading: Annotated[bool, typer.Option(help="heading-aligned target frame")] = False,
-    augment_rotation: Annotated[bool, typer.Option(help="random-rotation augmentation")] = True,
-    target_branch: Annotated[bool, typer.Option(help="pool the target's own points separately too")] = True,
-    context_dropout: Annotated[float, typer.Option(help="dropout on the pooled context")] = 0.0,
-    dec_output: Annotated[str, typer.Option(help="decoder output: displacement | residual | position")] = "residual",
-    type_weights: Annotated[str, typer.Option(help="loss weights: none | wsade | six numbers")] = "none",
-    schedule: Annotated[str, typer.Option(help="constant (paper) | cosine")] = "constant",
-    limit_train_batches: Annotated[int | None, typer.Option(help="batches per epoch (quick runs)")] = None,
-    progress: Annotated[bool, typer.Option(help="show a progress bar")] = True,
+    devices: Annotated[str | None, _opt("devices", "Lightning devices")] = None,
+    num_nodes: Annotated[int | None, _opt("num_nodes", "Lightning num_nodes")] = None,
+    strategy: Annotated[str | None, _opt("strategy", "Lightning strategy (auto, ddp, ...)")] = None,
+    context_range: Annotated[float | None, _opt("context_range", _CONTEXT_HELP)] = None,
+    align_heading: Annotated[bool | None, _opt("align_heading", "heading-aligned target frame")] = None,
+    augment_rotation: Annotated[bool | None, _opt("augment_rotation", "random-rotation augmentation")] = None,
+    target_branch: Annotated[bool | None, _opt("target_branch", "pool the target's own points separately too")] = None,
+    context_dropout: Annotated[float | None, _opt("context_dropout", "dropout on the pooled context")] = None,
+    dec_output: Annotated[
+        DecOutput | None, _opt("dec_output", "decoder output: displacement | residual | position")
+    ] = None,
+    type_weights: Annotated[str | None, _opt("type_weights", "loss weights: none | wsade | six numbers")] = None,
+    schedule: Annotated[Schedule | None, _opt("schedule", "learning-rate schedule: constant | cosine")] = None,
+    limit_train_batches: Annotated[
+        int | None, typer.Option(min=1, help="batches per epoch (quick runs; default: the whole split)")
+    ] = None,
+    progress: Annotated[bool, typer.Option(help="show a progress bar (stderr)")] = True,
     fold: Annotated[
         str | None, typer.Option(help=f"{_FOLD_DATASETS}: the fold to train (its test scene held out), or all-folds")
     ] = None,
-    num_modes: Annotated[int | None, typer.Option(help="K of a stochastic decoder (default: the dataset's)")] = None,
-    features: Annotated[str, typer.Option(help="point features: xy,t,v,type,id or a subset with xy")] = (
-        "xy,t,v,type,id"
-    ),
-    iterations: Annotated[int, typer.Option(help="embed-and-pool stages (paper: 2, one refinement)")] = 2,
-    dec_state: Annotated[bool, typer.Option(help="feed the target's last state (position, velocity) to it")] = True,
+    num_modes: Annotated[int | None, _opt("num_modes", "K of a stochastic decoder", min=1)] = None,
+    features: Annotated[str | None, _opt("features", "point features: xy,t,v,type,id or a subset with xy")] = None,
+    iterations: Annotated[int | None, _opt("iterations", "embed-and-pool stages (paper: 2)", min=1)] = None,
+    dec_state: Annotated[bool | None, _opt("dec_state", "feed the target's last state (position, velocity)")] = None,
     augment_drop: Annotated[
-        float, typer.Option(min=0.0, max=1.0, help="drop each sample's history points at a rate in [0, P] (train)")
-    ] = 0.0,
+        float | None, _opt("augment_drop", "drop each sample's history points at a rate in [0, P]", min=0.0, max=1.0)
+    ] = None,
     train_full_tracks: Annotated[
-        bool, typer.Option(help="train also on every other track observed through the whole window (Argoverse)")
-    ] = False,
+        bool | None, _opt("train_full_tracks", "train also on every other fully observed track (Argoverse)")
+    ] = None,
     final_fit: Annotated[
-        bool, typer.Option(help="train on the training and validation files together; keep the last epoch")
+        bool | None, _opt("final_fit", "train on the training and validation files together; keep the last epoch")
+    ] = None,
+    show_config: Annotated[
+        bool, typer.Option("--show-config", help="print the resolved settings and where each comes from; train nothing")
     ] = False,
 ) -> None:
-    """Train UST (or the LSTM baseline) and print the checkpoint path.
+    """Train UST (or a trainable baseline) with the dataset's recipe and print the checkpoint path.
+
+    Every setting not given comes from the dataset's recipe (chosen on its validation split; docs/results.md),
+    else from the code's defaults (``ust_bench.config.TrainConfig``); ``--show-config`` prints what a run would use.
+    The checkpoint keeps the resolved settings (``ust-bench info CKPT``).
 
     ``--final-fit`` is the last step of the selection protocol: once the recipe and the epochs were chosen on the
     validation files, train once more on every training file (train + val) and keep the last epoch; nothing is
@@ -267,172 +329,105 @@ def train_cmd(
     resumed), then scores each fold's best-on-validation checkpoint once on its test scene and prints the folds'
     table with their mean.
     """
-    from ust_bench.bench.runner import ALL_FOLDS, make_datamodule, model_options, train
-    from ust_bench.models.decoders import DECODERS
+    from ust_bench.config import resolve_train_sources
 
+    options = {
+        "decoder": decoder, "network": network, "epochs": epochs, "batch_size": batch_size, "lr": lr, "seed": seed,
+        "devices": devices, "num_nodes": num_nodes, "strategy": strategy, "context_range": context_range,
+        "align_heading": align_heading, "augment_rotation": augment_rotation, "target_branch": target_branch,
+        "context_dropout": context_dropout, "dec_output": dec_output, "type_weights": type_weights,
+        "schedule": schedule, "limit_train_batches": limit_train_batches, "num_modes": num_modes,
+        "features": features, "iterations": iterations, "dec_state": dec_state, "augment_drop": augment_drop,
+        "train_full_tracks": train_full_tracks, "final_fit": final_fit,
+    }  # fmt: skip
+    options = {k: (v.value if isinstance(v, enum.Enum) else v) for k, v in options.items()}
+    all_folds = fold == "all-folds"
+    options["fold"] = None if all_folds else fold
+    spec = DATASETS[dataset.value].spec
+    if fold is not None and not spec.folds:
+        fail(f"{dataset.value} has no folds; drop --fold")
+    if fold is not None and not all_folds and fold not in spec.folds:
+        fail(f"unknown fold {fold!r} of {dataset.value}; valid: {', '.join(spec.folds)}, all-folds")
+    try:
+        cfg, sources = resolve_train_sources(dataset.value, **options)
+    except USER_ERRORS as e:
+        fail(_message(e))
+    if show_config:
+        render_config(cfg.to_dict(), sources)
+        return
     if (raw is None) == (data is None):
         fail("give exactly one of --raw or --data")
-    if fold == ALL_FOLDS:
-        _train_all_folds(dict(locals()))
+    if all_folds:
+        _train_all_folds(cfg, raw, data, out, progress)
         return
+    from ust_bench.bench.workflow import fit
+
     try:
-        dm = make_datamodule(
-            dataset.value,
-            raw,
-            data,
-            context_range=context_range,
-            align_heading=align_heading,
-            batch_size=batch_size,
-            augment_rotation=augment_rotation,
-            augment_drop=augment_drop,
-            train_full_tracks=train_full_tracks,
-            seed=seed,
-            map_dir=map_dir,
-            fold=fold,
-            final_fit=final_fit,
-        )
-        if raw is not None:
-            prepare_with_progress(dm)
-        dm.setup()
-        decoder_name = decoder.value
-        if final_fit:
-            console.print(f"final fit: training on {' + '.join(dm.train_splits())}; the last epoch is kept")
-        elif "val" not in dm.available_splits():
-            console.print("[yellow]warning:[/] no validation samples in this data: checkpoints are not selected, "
-                          "the last epoch is kept")  # fmt: skip
-        if DECODERS[decoder_name].needs_lanes and not dm.has_lanes():
-            console.print(
-                f"[yellow]warning:[/] {dataset.value} has no lane maps here (pass --map-dir), so the "
-                f"{decoder_name!r} decoder cannot run; falling back to the map-free 'variety' decoder (K = 6)."
-            )
-            decoder_name = "variety"
-        run_dir = out or paths.runs_root() / f"{dataset.value}-{network.value}-{decoder_name}-s{seed}" / (fold or "")
-        model_kw = model_options(
-            dm,
-            network=network.value,
-            decoder=decoder_name,
-            lr=lr,
-            target_branch=target_branch,
-            context_dropout=context_dropout,
-            dec_output=dec_output,
-            dec_state=dec_state,
-            features=features,
-            iterations=iterations,
-            type_weights=type_weights,
-            schedule=schedule,
-            num_modes=num_modes,
-            fold=fold,
-            augment_drop=augment_drop,
-            train_full_tracks=train_full_tracks,
-        )
-        dev: int | str = int(devices) if devices.isdigit() else devices
-        result = train(
-            dm,
-            run_dir,
-            epochs=epochs,
-            seed=seed,
-            resume=resume,
-            devices=dev,
-            num_nodes=num_nodes,
-            strategy=strategy,
-            progress=progress,
-            limit_train_batches=limit_train_batches,
-            model_kw=model_kw,
-        )
+        result, cfg, _ = fit(
+            cfg, raw, data, out=out, map_dir=map_dir, resume=resume, progress=progress,
+            prepare=prepare_with_progress, note=_note,
+        )  # fmt: skip
     except USER_ERRORS as e:
         fail(_message(e))
     score = "n/a" if result.best_score is None else f"{result.best_score:.4f}"
-    kept = "the last epoch kept (final fit)" if final_fit else f"best val/{dm.spec.primary_metric} {score}"
+    kept = "the last epoch kept (final fit)" if cfg.final_fit else f"best val/{spec.primary_metric} {score}"
     console.print(f"trained in {result.seconds:.1f} s; {kept}")
-    stdout.print(str(result.best))
+    stdout.print(str(result.best), soft_wrap=True)
 
 
-def _train_all_folds(args: dict[str, Any]) -> None:
-    """``train --fold all-folds``: every fold under ``<out>/<fold>`` (resumable), then each scored once on its test
-    scene (the checkpoint selected on the fold's validation split)."""
-    import inspect
+def _note(line: str) -> None:
+    """A workflow's warning or progress line, on stderr."""
+    if line.startswith("warning: "):
+        console.print(f"[yellow]warning:[/] {escape(line[len('warning: ') :])}")
+    else:
+        console.print(escape(line))
 
-    from ust_bench.bench.runner import fold_checkpoint
 
-    args = {k: v for k, v in args.items() if k in inspect.signature(train_cmd).parameters}
-    spec = DATASETS[args["dataset"].value].spec
-    if not spec.folds:
-        fail(f"{spec.name} has no folds")
-    if args["data"] is not None:
+def render_config(values: dict[str, Any], sources: dict[str, str]) -> None:
+    """The resolved settings, one row each, with where each value comes from (stdout)."""
+    entry = DATASETS[values["dataset"]]
+    resolved_later = {  # None: resolved against the dataset when the run starts
+        "context_range": f"{entry.store.default_context(entry.spec):g} {entry.store.context_unit} (the dataset's)",
+        "num_modes": f"{entry.spec.num_modes} (the dataset's)",
+        "fold": "-",
+        "limit_train_batches": "the whole split",
+    }
+    t = Table(title=f"{entry.name}: resolved settings")
+    for col in ("setting", "value", "from"):
+        t.add_column(col)
+    for k, v in values.items():
+        if k != "dataset":
+            t.add_row(k, resolved_later.get(k, "-") if v is None else str(v), sources.get(k, ""))
+    stdout.print(t)
+
+
+def _train_all_folds(cfg: Any, raw: list[Path] | None, data: Path | None, out: Path | None, progress: bool) -> None:
+    """``train --fold all-folds``: every fold trained (resumable), then each scored once on its test scene."""
+    from ust_bench.bench.workflow import train_folds
+
+    if data is not None:
         fail("--fold all-folds prepares every fold: give --raw")
-    run_name = f"{spec.name}-{args['network'].value}-{args['decoder'].value}-s{args['seed']}"
-    base = args["out"] or paths.runs_root() / run_name
-    for fold in spec.folds:
-        run_dir = base / fold
-        if (run_dir / "run.json").is_file():
-            console.print(f"fold {fold}: already trained ({run_dir}), kept")
-            continue
-        resume = (run_dir / "checkpoints" / "last.ckpt").is_file()
-        console.print(f"fold {fold}: {'resuming' if resume else 'training'} in {run_dir}")
-        train_cmd(**(args | {"fold": fold, "out": run_dir, "resume": resume}))
-    for fold in spec.folds:  # fail before scoring anything if a fold has no checkpoint
-        fold_checkpoint(base, fold)
-    _eval_folds(args["dataset"], "all-folds", None, base, None, args["raw"], None, None, False, 256, True)
-
-
-def _eval_folds(
-    dataset: Any,
-    split: str,
-    fold: str | None,
-    checkpoint: Path | None,
-    baseline: Any,
-    raw: list[Path] | None,
-    data: Path | None,
-    metric: list[Any] | None,
-    as_json: bool,
-    batch_size: int,
-    record: bool,
-) -> None:
-    """``eval`` on a dataset with folds: ``--split <fold>`` (its test scene), ``--split all-folds`` (every fold and
-    the mean, Social-GAN's AVG), or ``--fold F --split train|val|test``. A checkpoint is only scored on the fold it
-    was trained on; for all folds, ``--checkpoint`` is the folds' run directory (``<dir>/<fold>/checkpoints``)."""
-    from ust_bench.bench.records import append_record, data_label, make_record, shape_metrics, short_label
-    from ust_bench.bench.runner import evaluate, fold_checkpoint, fold_mean, fold_runs, predictor_with_data, split_label
-
-    spec = DATASETS[dataset.value].spec
-    rows: list[tuple[str, str, dict[str, Any], int]] = []
     try:
-        runs = fold_runs(spec, split, fold)
-        if len(runs) > 1 and data is not None:
-            raise ValueError(f"--split {split} prepares every fold: give --raw")
-        names = [m.value for m in metric] if metric else list(spec.metrics)
-        for f, s in runs:
-            ckpt = checkpoint
-            if checkpoint is not None and checkpoint.is_dir():
-                ckpt = fold_checkpoint(checkpoint, f)
-            elif checkpoint is not None and len(runs) > 1:
-                raise ValueError(f"--split {split} needs a checkpoint per fold: give their run directory")
-            model, name, info, dm = predictor_with_data(
-                dataset.value, ckpt, baseline.value if baseline else None, raw, data, None, fold=f
-            )
-            if raw is not None:
-                dm.prepare_data() if as_json else prepare_with_progress(dm)
-            dm.setup()
-            if hasattr(model, "fit"):  # nearest neighbour: its training set is the train split of the same data
-                model.fit(dm.loader("train", batch_size=batch_size))
-            values, count = evaluate(model, dm.loader(s, batch_size=batch_size), names)
-            if count == 0:
-                raise ValueError(f"fold {dm.fold}: no {s} samples (are its scene files among --raw?)")
-            label = split_label(dm.fold, s)
-            if record:
-                data_id, short = data_label(raw, data), short_label(raw, data)
-                append_record(make_record(dataset.value, name, label, data_id, short, values, count, info))
-            rows.append((label, name, values, count))
+        scores, mean = train_folds(cfg, raw, out=out, progress=progress, prepare=prepare_with_progress, note=_note)
     except USER_ERRORS as e:
         fail(_message(e))
-    shaped = {label: shape_metrics(values, spec) | {"count": count} for label, _, values, count in rows}
-    if len(rows) > 1:
-        shaped["avg"] = fold_mean(list(shaped.values()))
+    _print_folds(cfg.dataset, scores, mean, as_json=False)
+
+
+def _print_folds(dataset: str, scores: list[Any], mean: dict[str, Any] | None, as_json: bool) -> None:
+    """The folds' table (or JSON): one row per fold, and their mean."""
+    from ust_bench.bench.records import shape_metrics
+
+    spec = DATASETS[dataset].spec
+    shaped = {sc.split: shape_metrics(sc.values, spec) | {"count": sc.count} for sc in scores}
+    if mean is not None:
+        shaped["avg"] = mean
     if as_json:
-        print(dumps(shaped if len(rows) > 1 else shaped[rows[0][0]]))
+        print(dumps(shaped if len(scores) > 1 else shaped[scores[0].split]))
         return
-    keys = [k for k in next(iter(shaped.values())) if not isinstance(shaped[rows[0][0]][k], dict)]
-    t = Table(title=f"{rows[0][1]} on {dataset.value} (ADE/FDE in m; min_*_20: best of 20)")
+    first = shaped[scores[0].split]
+    keys = [k for k in first if not isinstance(first[k], dict)]
+    t = Table(title=f"{scores[0].name} on {dataset} (ADE/FDE in m; min_*_20: best of 20)")
     t.add_column("split")
     for k in keys:
         t.add_column(k, justify="right")
@@ -441,92 +436,105 @@ def _eval_folds(
     stdout.print(t)
 
 
-def _score_test_input(
-    model: Any, name: str, dm: Any, raw: list[Path], gt: Path, considered: Path | None
-) -> tuple[dict, int, str]:
-    """``eval --gt``: predict the test input, write the submission, score it with the official file scorer."""
-    import re
-
-    from ust_bench.bench.runner import score_submission
-
-    if hasattr(model, "fit"):
-        raise ValueError(f"{name} needs a training split to fit; it cannot score a test input alone")
-    slug = re.sub(r"[^A-Za-z0-9_.-]+", "_", name)
-    out = paths.results_root() / "submissions" / f"{dm.spec.name}-{slug}-{time.strftime('%Y%m%d-%H%M%S')}"
-    values, count = score_submission(model, dm, raw[0] if len(raw) == 1 else list(raw), gt, out, considered)
-    console.print(f"submission written to {out}")
-    return values, count, "test"
-
-
 @app.command("eval")
 def eval_cmd(
     dataset: Annotated[DatasetName, typer.Argument()],
-    checkpoint: Annotated[Path | None, typer.Option(help="a trained checkpoint")] = None,
+    checkpoint: CheckpointOpt = None,
     baseline: Annotated[BaselineName | None, typer.Option(help="a parameter-free baseline")] = None,
     raw: RawOpt = None,
     data: DataOpt = None,
     map_dir: MapOpt = None,
     split: Annotated[
         str, typer.Option(help=f"train | val | test | all; {_FOLD_DATASETS}: also a fold (its test scene) | all-folds")
-    ] = "val",
+    ] = EvalConfig.split,
     fold: FoldOpt = None,
     metric: Annotated[list[MetricName] | None, typer.Option("--metric", help="metrics (repeatable)")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="print one JSON object")] = False,
-    batch_size: Annotated[int, typer.Option()] = 256,
-    record: Annotated[bool, typer.Option(help="append a record under results/")] = True,
+    batch_size: Annotated[int, typer.Option(min=1)] = EvalConfig.batch_size,
+    record: Annotated[bool, typer.Option(help="append a record under results/")] = EvalConfig.record,
     gt: GtOpt = None,
     considered: ConsideredOpt = None,
+    ensemble: EnsembleOpt = None,
+    rotations: RotationsOpt = EvalConfig.rotations,
 ) -> None:
     """Evaluate a checkpoint or a baseline on a split; prints a table (or JSON) and records the result.
 
     With ``--gt`` the ``--raw`` files are the test input: the model predicts them, the submission is written (under
     ``results/submissions/``) and scored by the dataset's official file scorer, and the record's split is ``test``.
     """
-    from ust_bench.bench.records import append_record, data_label, make_record, shape_metrics, short_label
-    from ust_bench.bench.runner import evaluate, predictor_with_data
+    from ust_bench.config import resolve_eval
 
     if (checkpoint is None) == (baseline is None):
         fail("give exactly one of --checkpoint or --baseline")
     if (raw is None) == (data is None):
         fail("give exactly one of --raw or --data")
-    spec = DATASETS[dataset.value].spec
-    if spec.folds or split == "all-folds":  # --split <fold> | all-folds, a checkpoint per fold
-        _eval_folds(dataset, split, fold, checkpoint, baseline, raw, data, metric, as_json, batch_size, record)
-        return
     if gt is not None and raw is None:
         fail("--gt scores the test input: give it with --raw")
+    spec = DATASETS[dataset.value].spec
+    _check_split(spec, split)
+    ecfg = resolve_eval(
+        dataset.value,
+        split=split,
+        fold=fold,
+        metrics=[m.value for m in metric] if metric else None,
+        batch_size=batch_size,
+        record=record,
+        rotations=rotations,
+        ensemble=[str(_checkpoint_arg(p, dataset.value)) for p in ensemble or []],
+    )
+    prep = _prepare_quietly if as_json else prepare_with_progress
     try:
-        model, name, info, dm = predictor_with_data(
-            dataset.value, checkpoint, baseline.value if baseline else None, raw, data, map_dir
-        )
-        if gt is not None:
-            values, count, split = _score_test_input(model, name, dm, raw, gt, considered)
-            info = info | {"gt": str(gt)}
-        elif raw is not None:
-            if as_json:
-                dm.prepare_data()
-            else:
-                prepare_with_progress(dm)
-        if gt is None:
-            dm.setup()
-            names = [m.value for m in metric] if metric else list(spec.metrics)
-            if hasattr(model, "fit"):  # nearest neighbour: its training set is the train split of the same data
-                model.fit(dm.loader("train", batch_size=batch_size))
-            values, count = evaluate(model, dm.loader(split, batch_size=batch_size), names)
+        folds_dir = bool(spec.folds) and checkpoint is not None and checkpoint.is_dir()
+        ckpt = checkpoint if folds_dir or checkpoint is None else _checkpoint_arg(checkpoint, dataset.value)
+        base = baseline.value if baseline else None
+        if spec.folds or split == "all-folds":  # --split <fold> | all-folds, a checkpoint per fold
+            from ust_bench.bench.workflow import score_folds
+
+            scores, mean = score_folds(ecfg, split, checkpoint=ckpt, baseline=base, raw=raw, data=data, prepare=prep)
+            _print_folds(dataset.value, scores, mean, as_json)
+            return
+        from ust_bench.bench.workflow import score
+
+        sc = score(ecfg, checkpoint=ckpt, baseline=base, raw=raw, data=data, map_dir=map_dir, gt=gt,
+                   considered=considered, prepare=prep, note=_note)  # fmt: skip
     except USER_ERRORS as e:
         fail(_message(e))
-    if record:
-        data_id, label = data_label(raw, data), short_label(raw, data)
-        append_record(make_record(dataset.value, name, split, data_id, label, values, count, info))
+    from ust_bench.bench.records import shape_metrics
+
     if as_json:
-        print(dumps(shape_metrics(values, spec) | {"count": count}))
+        print(dumps(shape_metrics(sc.values, spec) | {"count": sc.count}))
         return
-    t = Table(title=f"{name} on {dataset.value} {split} ({count:,} samples)")
+    t = Table(title=f"{sc.name} on {dataset.value} {sc.split} ({sc.count:,} samples)")
     t.add_column("metric")
     t.add_column("value", justify="right")
-    for k, v in values.items():
+    for k, v in sc.values.items():
         t.add_row(k, ", ".join(f"{x:.3f}" for x in v) if isinstance(v, list) else f"{v:.4f}")
     stdout.print(t)
+
+
+def _prepare_quietly(dm: Any) -> None:
+    dm.prepare_data()
+
+
+def _check_split(spec: Any, split: str) -> None:
+    """Refuse an unknown ``--split`` before any data is read."""
+    valid = ["train", "val", "test", "all", *spec.folds, *(["all-folds"] if spec.folds else [])]
+    if split == "all-folds" and not spec.folds:
+        fail(f"{spec.name} has no folds; --split all-folds needs a dataset with folds")
+    if split not in valid:
+        fail(f"unknown split {split!r} of {spec.name}; valid: {', '.join(valid)}")
+
+
+def _checkpoint_arg(path: Path, dataset: str) -> Path:
+    """``--checkpoint``: a checkpoint file, or a run directory (its best checkpoint, said on stderr); checked to be a
+    checkpoint of ``dataset`` before any data is read."""
+    from ust_bench.bench.inventory import check_checkpoint, resolve_checkpoint
+
+    resolved = resolve_checkpoint(path)
+    if resolved != path:
+        console.print(f"{path} is a run directory: using {resolved}")
+    check_checkpoint(resolved, dataset)
+    return resolved
 
 
 def _levels(option: str, text: str | None) -> list[float] | None:
@@ -542,7 +550,7 @@ def _levels(option: str, text: str | None) -> list[float] | None:
 @app.command("robustness")
 def robustness_cmd(
     dataset: Annotated[DatasetName, typer.Argument()],
-    checkpoint: Annotated[Path | None, typer.Option(help="a trained checkpoint")] = None,
+    checkpoint: CheckpointOpt = None,
     baseline: Annotated[BaselineName | None, typer.Option(help="a parameter-free baseline")] = None,
     raw: RawOpt = None,
     data: DataOpt = None,
@@ -602,6 +610,8 @@ def robustness_cmd(
             )
 
     try:
+        if checkpoint is not None:
+            checkpoint = _checkpoint_arg(checkpoint, dataset.value)
         records = run_robustness(
             dataset.value,
             checkpoint=checkpoint,
@@ -656,12 +666,17 @@ def predict_cmd(
     dataset: Annotated[DatasetName, typer.Argument()],
     raw: Annotated[list[Path], typer.Option("--raw", help="input file(s), e.g. prediction_test.txt")],
     out_dir: Annotated[Path, typer.Option("--out", help="output directory")],
-    checkpoint: Annotated[Path | None, typer.Option(help="a trained checkpoint")] = None,
+    checkpoint: CheckpointOpt = None,
     baseline: Annotated[BaselineName | None, typer.Option(help="a parameter-free baseline")] = None,
     map_dir: MapOpt = None,
+    ensemble: EnsembleOpt = None,
+    rotations: RotationsOpt = EvalConfig.rotations,
 ) -> None:
-    """Write a leaderboard submission for the input sequences."""
+    """Write a leaderboard submission for the input sequences (of one model, or of an ensemble and rotation
+    average of checkpoints: one combined submission)."""
     from ust_bench.bench.runner import predict_submission, predictor_with_data
+    from ust_bench.bench.workflow import combine
+    from ust_bench.config import resolve_eval
 
     if (checkpoint is None) == (baseline is None):
         fail("give exactly one of --checkpoint or --baseline")
@@ -670,9 +685,14 @@ def predict_cmd(
         have = sorted(k for k, e in DATASETS.items() if e.leaderboard and e.leaderboard.write_submission)
         fail(f"no submission format for {dataset.value!r}; have: {have}")
     try:
-        model, _, _, dm = predictor_with_data(
+        if checkpoint is not None:
+            checkpoint = _checkpoint_arg(checkpoint, dataset.value)
+        model, name, info, dm = predictor_with_data(
             dataset.value, checkpoint, baseline.value if baseline else None, raw, None, map_dir
         )
+        extra = [str(_checkpoint_arg(p, dataset.value)) for p in ensemble or []]
+        ecfg = resolve_eval(dataset.value, rotations=rotations, ensemble=extra)
+        model, _, _ = combine(model, name, info, ecfg)
         written = predict_submission(model, dm, raw[0] if len(raw) == 1 else list(raw), out_dir)
     except USER_ERRORS as e:
         fail(_message(e))
@@ -689,8 +709,11 @@ def export_cmd(
     """Write the encoder and decoder as one TorchScript or ONNX file: (points, point_sample, hist, hist_mask[, noise])
     -> (traj, prob)."""
     from ust_bench.bench.export import export_checkpoint
+    from ust_bench.bench.inventory import load_checkpoint, resolve_checkpoint
 
     try:
+        checkpoint = resolve_checkpoint(checkpoint)
+        load_checkpoint(checkpoint)
         path = export_checkpoint(checkpoint, fmt.value, out_file)
     except (*USER_ERRORS, ImportError) as e:  # ImportError: the onnx extra is missing (the message says how)
         fail(_message(e))
@@ -716,7 +739,8 @@ def score_cmd(
         fail("--gt is required")
     missing = [f"--{o}" for o in board.score_options if options[o] is None]
     if missing:
-        fail(f"{fmt.value} needs " + ", ".join(f"--{o}" for o in board.score_options) + f" (missing: {missing})")
+        needs = ", ".join(f"--{o}" for o in board.score_options)
+        fail(f"{fmt.value} needs {needs}; missing: {', '.join(missing)}")
     try:
         scores = board.score(options)
     except USER_ERRORS as e:
@@ -752,6 +776,7 @@ def plot_cmd(
     if not raw:
         fail("--raw is required")
     try:
+        checkpoint = _checkpoint_arg(checkpoint, dataset.value)
         model, name, _, dm = predictor_with_data(dataset.value, checkpoint, None, raw, None, map_dir)
         ds = dm.prediction_dataset(raw[0] if len(raw) == 1 else list(raw))
         batch = ds.__getitems__([select_sample(ds.meta, sequence, track, frame)])
@@ -829,6 +854,7 @@ def explain_cmd(
         fail("give exactly one of --raw or --data")
     try:
         chosen = parse_dims(dims)
+        checkpoint = _checkpoint_arg(checkpoint, dataset.value)
         model, name, info, dm = predictor_with_data(dataset.value, checkpoint, None, raw, data, fold=fold)
         if raw is not None:
             prepare_with_progress(dm)
@@ -903,7 +929,8 @@ def compare_cmd(
     if (raw is None) == (data is None):
         fail("give exactly one of --raw or --data")
     try:
-        first, second, rows = compare_checkpoints(dataset.value, checkpoint[0], checkpoint[1], raw, data, split)
+        a, b = (_checkpoint_arg(c, dataset.value) for c in checkpoint)
+        first, second, rows = compare_checkpoints(dataset.value, a, b, raw, data, split)
     except USER_ERRORS as e:
         fail(_message(e))
     if as_json:
@@ -999,14 +1026,17 @@ def table_cmd(
     dataset: Annotated[DatasetName | None, typer.Argument(help="one dataset (default: every table with data)")] = None,
     markdown: Annotated[bool, typer.Option("--markdown", help="print GitHub markdown instead of a rich table")] = False,
     as_csv: Annotated[bool, typer.Option("--csv", help="print CSV instead of a rich table")] = False,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="print one JSON object: per dataset, the published rows and ours")
+    ] = False,
 ) -> None:
-    """Render the paper's tables: published rows beside our measured ones (from results/)."""
+    """Render the paper's tables: published rows beside our measured ones (from results/), one row per run."""
     from ust_bench.bench.ablate import ablation_table
     from ust_bench.bench.records import read_records
-    from ust_bench.bench.tables import to_csv, to_markdown
+    from ust_bench.bench.tables import paper_table, paper_table_json, to_csv, to_markdown
 
-    if markdown and as_csv:
-        fail("give at most one of --markdown and --csv")
+    if markdown + as_csv + as_json > 1:
+        fail("give at most one of --markdown, --csv and --json")
 
     def show(table: Table) -> None:
         if markdown or as_csv:
@@ -1016,6 +1046,7 @@ def table_cmd(
 
     tables = {k: e.leaderboard.table for k, e in DATASETS.items() if e.leaderboard is not None}
     names = [dataset.value] if dataset else list(tables)
+    as_data: dict[str, dict] = {}  # --json: the paper tables only (the ablation tables are ``ablate``'s)
     shown = 0
     for name in names:
         if name not in tables:
@@ -1026,43 +1057,177 @@ def table_cmd(
             fail(str(e))
         if dataset is None and not records:
             continue
-        show(tables[name](records))
+        shown += 1
+        if as_json:
+            as_data[name] = paper_table_json(tables[name], records)
+            continue
+        show(paper_table(tables[name], records))
         for what in ABLATIONS:
             extra = ablation_table(name, what, records)
             if extra is not None:
                 show(extra)
-        shown += 1
-    if not shown:
+    if as_json:
+        as_data = as_data if shown else {name: paper_table_json(tables[name], []) for name in tables}
+        sys.stdout.write(dumps(as_data) + "\n")
+    elif not shown:
         stdout.print(f"no results yet under {paths.results_root()}; run `ust-bench eval` first. Published tables:")
         for name in tables:
-            show(tables[name]([]))
+            show(paper_table(tables[name], []))
+
+
+@app.command("runs")
+def runs_cmd(
+    root_dir: Annotated[Path | None, typer.Option("--root", help="where to look (default: the home's runs/)")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="print a JSON list")] = False,
+) -> None:
+    """List the runs under the home: dataset, network and decoder, epochs, seed, best validation metric, checkpoint."""
+    from ust_bench.bench.inventory import list_runs
+
+    try:
+        rows = list_runs(root_dir)
+    except USER_ERRORS as e:
+        fail(_message(e))
+    if as_json:
+        print(dumps(rows))
+        return
+    t = Table(title=f"runs under {root_dir or paths.runs_root()} ({len(rows)})")
+    for col in ("run", "dataset", "network", "decoder", "epochs", "seed", "best val", "checkpoint"):
+        t.add_column(col, justify="right" if col in ("epochs", "seed", "best val") else "left")
+    for r in rows:
+        score = r.get("best_score")
+        best = "unfinished" if not r["finished"] else ("-" if score is None else f"{r['metric']} {score:.4f}")
+        t.add_row(
+            Path(r["path"]).name if root_dir is None else r["path"],
+            str(r.get("dataset") or "-"),
+            str(r.get("network") or "-"),
+            str(r.get("decoder") or "-") + (" (final fit)" if r.get("final_fit") else ""),
+            str(r.get("epochs") or "-"),
+            str(r.get("seed") if r.get("seed") is not None else "-"),
+            best,
+            str(r.get("checkpoint") or "-"),
+        )
+    stdout.print(t)
+
+
+@app.command("info")
+def info_cmd(
+    checkpoint: Annotated[Path, typer.Argument(help="a checkpoint, or a run directory (its best checkpoint)")],
+    as_json: Annotated[bool, typer.Option("--json", help="print one JSON object")] = False,
+) -> None:
+    """A checkpoint's settings (the resolved run configuration), data identity and recorded scores."""
+    from ust_bench.bench.inventory import checkpoint_info
+
+    try:
+        info = checkpoint_info(checkpoint)
+    except USER_ERRORS as e:
+        fail(_message(e))
+    if as_json:
+        print(dumps(info))
+        return
+    t = Table(title=f"{info['checkpoint']} ({info['dataset']}, epoch {info['epoch']}, step {info['global_step']})")
+    t.add_column("setting")
+    t.add_column("value")
+    settings = info["config"] or info["hparams"]
+    for k, v in settings.items():
+        t.add_row(k, "-" if v is None else str(v))
+    for k in ("data", "seed", "train_seconds", "best_val"):
+        if k in info:
+            t.add_row(k, str(info[k]))
+    stdout.print(t)
+    if info["scores"]:
+        s = Table(title="recorded scores")
+        for col in ("date", "split", "data", "samples", "metrics"):
+            s.add_column(col)
+        for r in info["scores"]:
+            shown = ", ".join(f"{k} {v:.4f}" for k, v in r["metrics"].items() if isinstance(v, float))
+            s.add_row(str(r["date"]), str(r["split"]), str(r["data_label"]), f"{r['count']:,}", shown)
+        stdout.print(s)
+
+
+@app.command("publish")
+def publish_cmd(
+    dataset: Annotated[DatasetName, typer.Argument()],
+    to: Annotated[Path, typer.Option("--to", help="the committed records folder")] = Path("docs/records"),
+    split: Annotated[str | None, typer.Option(help="only records of this split (e.g. test)")] = None,
+    model: Annotated[str | None, typer.Option(help="only records whose model name contains this text")] = None,
+    source: Annotated[
+        Path | None, typer.Option("--from", help="the results root to copy from (default: results/ under the home)")
+    ] = None,
+) -> None:
+    """Copy result records (and the submission files of test rows) into the committed records folder, with machine
+    paths replaced by $UST_BENCH_HOME and $UST_BENCH_DATA; prints how many were added."""
+    from ust_bench.bench.pages import BlockSpec, publish
+    from ust_bench.bench.records import read_records
+
+    try:
+        chosen = BlockSpec(dataset.value, split, model).select(read_records(dataset.value, source))
+        added = publish(chosen, to)
+    except USER_ERRORS as e:
+        fail(_message(e))
+    stdout.print(f"{len(added)} of {len(chosen)} records added to {to / (dataset.value + '.jsonl')}")
+
+
+@app.command("pages")
+def pages_cmd(
+    root_dir: Annotated[Path, typer.Option("--root", help="the repository root")] = Path("."),
+    records: Annotated[
+        Path | None, typer.Option("--records", help="the committed records (default: ROOT/docs/records)")
+    ] = None,
+) -> None:
+    """Rebuild the generated tables of README.md and docs/results.md from the committed records (the blocks between
+    the ``BEGIN ust-bench pages`` and ``END ust-bench pages`` markers); prints the pages that changed."""
+    from ust_bench.bench.pages import update_pages
+
+    try:
+        changed = update_pages(root_dir, records)
+    except (*USER_ERRORS, OSError) as e:
+        fail(_message(e))
+    for p in changed:
+        stdout.print(str(p))
 
 
 @app.command("demo")
 def demo_cmd(
     workdir: Annotated[Path | None, typer.Option(help="where the synthetic data and run go")] = None,
-    epochs: Annotated[int, typer.Option(help="UST training epochs (ApolloScape format)")] = 20,
-    lane_epochs: Annotated[int, typer.Option(help="epochs of the lane-map part (centerline decoder); 0 skips it")] = 10,
-    seed: Annotated[int, typer.Option()] = 0,
+    epochs: Annotated[int, typer.Option(min=1, help="UST training epochs (ApolloScape format)")] = DemoConfig.epochs,
+    lane_epochs: Annotated[
+        int, typer.Option(min=0, help="epochs of the lane-map part (centerline decoder); 0 skips it")
+    ] = DemoConfig.lane_epochs,
+    seed: Annotated[int, typer.Option(help="seeds the synthetic data and the training")] = DemoConfig.seed,
 ) -> None:
     """The main job on the embedded synthetic default: synthesise, prepare, train UST, evaluate UST and CV."""
+    from dataclasses import replace
+
     from ust_bench.bench.demo import run_demo
 
+    demo = replace(DemoConfig(), epochs=epochs, lane_epochs=lane_epochs, seed=seed)
     seconds = run_demo(
-        workdir or paths.home() / "demo",
-        epochs=epochs,
-        lane_epochs=lane_epochs,
-        seed=seed,
-        console=console,
-        out=stdout,
-        prepare=prepare_with_progress,
+        workdir or paths.home() / "demo", demo, console=console, out=stdout, prepare=prepare_with_progress
     )
     console.print(f"demo finished in {seconds:.0f} s")
 
 
 def main() -> None:
+    """The ``ust-bench`` entry point: a usage error (an unknown option, a bad value) is one ``error:`` line on stderr
+    with exit 2, like every other user error, instead of click's usage box."""
+    from typer._click.exceptions import NoArgsIsHelpError, UsageError
+    from typer.exceptions import Abort
+
     try:
-        app()
+        code = app(standalone_mode=False)
+    except NoArgsIsHelpError:
+        app()  # the help, as a bare command prints it
+        return
+    except UsageError as e:
+        where = f"{e.ctx.command_path}: " if e.ctx is not None else ""
+        _error_line(where + e.format_message().replace("Value error, ", ""))
+        code = 2
+    except typer.Exit as e:
+        code = e.exit_code
+    except Abort:
+        sys.stderr.write("error: aborted\n")
+        code = 130
     except InputError as e:  # pragma: no cover - commands catch their own
-        console.print(f"[bold red]error:[/] {escape(str(e))}")
-        sys.exit(2)
+        _error_line(str(e))
+        code = 2
+    sys.exit(code if isinstance(code, int) else 0)

@@ -26,6 +26,7 @@ from rich.table import Table
 
 from ust_bench.atomic import atomic_write_text
 from ust_bench.bench.tables import SeedMean, fmt
+from ust_bench.config import DEFAULT_FEATURES
 from ust_bench.datasets import get_dataset
 
 
@@ -54,7 +55,7 @@ ABLATIONS: Final[dict[str, dict[str, Variant]]] = {
         "position": Variant("position", {"features": "xy,type,id", **CLEAN_DECODER}),
         "position+time": Variant("position + time", {"features": "xy,t,type,id", **CLEAN_DECODER}),
         "position+time+velocity": Variant(
-            "position + time + velocity", {"features": "xy,t,v,type,id", **CLEAN_DECODER}
+            "position + time + velocity", {"features": DEFAULT_FEATURES, **CLEAN_DECODER}
         ),
     },
     "iterations": {str(n): Variant(f"{n} iteration{'s' if n > 1 else ''}", {"iterations": n}) for n in (1, 2, 3, 4)},
@@ -93,72 +94,6 @@ def run_dir(out: Path, what: str, variant: str, seed: int) -> Path:
     return out / what / variant / f"s{seed}"
 
 
-def _recipe(dataset: str, overrides: Mapping[str, Any] | None) -> tuple[int, dict[str, Any]]:
-    recipe = dict(get_dataset(dataset).recipe) | dict(overrides or {})
-    return int(recipe.pop("epochs", 20)), recipe
-
-
-def train_and_score(
-    dataset: str,
-    raw: Path | list[Path] | None,
-    data: Path | None,
-    directory: Path,
-    *,
-    seed: int,
-    epochs: int,
-    model: Mapping[str, Any],
-    context_range: float | None = None,
-    split: str = "val",
-    limit_train_batches: int | None = None,
-    extra: Mapping[str, Any] | None = None,
-) -> dict[str, Any]:
-    """Train one run (resuming an interrupted one; reusing a finished one) and score its best checkpoint on
-    ``split``; returns the result record (not yet appended)."""
-    from ust_bench.bench.records import cpu_model, data_label, make_record, short_label
-    from ust_bench.bench.runner import evaluate, make_datamodule, model_options, predictor_with_data, train
-
-    info_file = directory / "run.json"
-    if info_file.is_file():
-        run = json.loads(info_file.read_text())
-        best, seconds = Path(run["best"]), float(run["seconds"])
-    else:
-        dm = make_datamodule(dataset, raw, data, context_range=context_range, augment_rotation=True, seed=seed)
-        dm.prepare_data()
-        dm.setup()
-        resume = (directory / "checkpoints" / "last.ckpt").is_file()
-        result = train(
-            dm,
-            directory,
-            epochs=epochs,
-            seed=seed,
-            resume=resume,
-            progress=False,
-            limit_train_batches=limit_train_batches,
-            model_kw=model_options(dm, **model),
-        )
-        best, seconds = result.best, result.seconds
-    net, name, info, edm = predictor_with_data(dataset, best, None, raw, data)
-    edm.prepare_data()
-    edm.setup()
-    values, count = evaluate(net, edm.loader(split, batch_size=256), list(edm.spec.metrics))
-    raw_list = [raw] if isinstance(raw, Path) else raw
-    return make_record(
-        dataset,
-        name,
-        split,
-        data_label(raw_list, data),
-        short_label(raw_list, data),
-        values,
-        count,
-        info,
-        seed=seed,
-        epochs=epochs,
-        train_seconds=round(seconds, 1),
-        machine=cpu_model(),
-        **dict(extra or {}),
-    )
-
-
 def run_ablation(
     dataset: str,
     what: str,
@@ -184,7 +119,7 @@ def run_ablation(
         out: the ablation's root folder.
         seeds: one run per seed and variant.
         epochs: overrides the recipe's epochs.
-        recipe: overrides of the dataset's recipe (Forecaster hyper-parameters).
+        recipe: overrides of the dataset's recipe (:class:`~ust_bench.config.TrainConfig` fields).
         limit_train_batches: batches per epoch (quick runs).
         results_root: where ``results/<dataset>.jsonl`` lives (default: the results root).
         report: called with a line after each run (progress).
@@ -198,14 +133,14 @@ def run_ablation(
         ValueError: an unknown ``what`` or variant.
     """
     from ust_bench.bench.records import append_record, ensure_recorded
+    from ust_bench.bench.workflow import train_and_score
+    from ust_bench.config import resolve_train
 
     if what not in ABLATIONS:
         raise ValueError(f"unknown ablation {what!r}; valid: {sorted(ABLATIONS)}")
     unknown = sorted(set(variants or ()) - ABLATIONS[what].keys())
     if unknown:
         raise ValueError(f"unknown {what} variant(s) {unknown}; valid: {list(ABLATIONS[what])}")
-    n_epochs, base = _recipe(dataset, recipe)
-    n_epochs = epochs or n_epochs
     seeds = list(seeds)
     records = []
     chosen = ABLATIONS[what] if variants is None else {v: ABLATIONS[what][v] for v in variants}
@@ -223,18 +158,15 @@ def run_ablation(
                 if report:
                     report(f"{what}/{name}/s{seed}: not run (no training asked for)")
                 continue
-            record = train_and_score(
+            cfg = resolve_train(
                 dataset,
-                raw,
-                data,
-                directory,
-                seed=seed,
-                epochs=n_epochs,
-                model=base | dict(variant.model),
+                **(dict(recipe or {}) | dict(variant.model)),
                 context_range=variant.context_range,
+                seed=seed,
+                epochs=epochs,
                 limit_train_batches=limit_train_batches,
-                extra={"ablation": what, "variant": name},
             )
+            record = train_and_score(cfg, raw, data, directory, extra={"ablation": what, "variant": name})
             record = append_record(record, results_root)
             atomic_write_text(saved, json.dumps(record, indent=1, sort_keys=True))
             records.append(record)

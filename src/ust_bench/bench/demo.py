@@ -1,6 +1,6 @@
 """``ust-bench demo``: the main job on the embedded synthetic default, step by step.
 
-ApolloScape-format traffic from :mod:`ust_bench.data.traffic` is written, prepared into shards, UST is trained and
+ApolloScape-format traffic from :mod:`ust_bench.datasets.traffic` is written, prepared into shards, UST is trained and
 evaluated against constant velocity on the held-out files, and a synthetic test input makes the leaderboard round
 trip (predict, then score as the official evaluator does). Then Argoverse-format sequences with a lane map train
 the centerline multimodal decoder against the paper's Table II baselines, and one scene is drawn.
@@ -10,13 +10,16 @@ from __future__ import annotations
 
 import shutil
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 from rich.console import Console
 
 from ust_bench.bench.records import append_record, make_record
-from ust_bench.bench.runner import evaluate, load_predictor, make_datamodule, predict_submission, train
+from ust_bench.bench.runner import datamodule_for, evaluate, load_predictor, predict_submission, train
+from ust_bench.bench.tables import paper_table
+from ust_bench.config import DemoConfig, resolve_train
 from ust_bench.data.datamodule import PointSetDataModule
 from ust_bench.datasets import DATASETS
 
@@ -44,10 +47,8 @@ def _score_rows(
 
 def run_demo(
     work: Path,
+    demo: DemoConfig,
     *,
-    epochs: int,
-    lane_epochs: int,
-    seed: int,
     console: Console,
     out: Console,
     prepare: Any,
@@ -56,9 +57,7 @@ def run_demo(
 
     Args:
         work: where the synthetic data, caches and runs go (its demo folders are replaced).
-        epochs: UST epochs on the ApolloScape-format data.
-        lane_epochs: epochs of the lane-map part, the centerline decoder on Argoverse-format data (0 skips it).
-        seed: seeds the data and the training.
+        demo: the demo's settings (epochs of both parts, the seed of the data and the training).
         console: progress and rules (stderr).
         out: tables and the summary line (stdout).
         prepare: ``prepare(dm) -> (dir, manifest, reused, seconds)`` with a progress bar (the CLI's).
@@ -70,28 +69,23 @@ def run_demo(
     raw_dir, test_dir, run_dir = work / "raw" / "apolloscape", work / "raw" / "apolloscape_test", work / "run"
     _fresh(raw_dir, test_dir, run_dir)
     console.rule("1/6 synthesise ApolloScape-format traffic")
-    files = write_apolloscape(raw_dir, n_files=6, frames_per_file=100, seed=seed)  # ~12k samples
-    test_input, test_gt, test_considered = write_apolloscape_test(test_dir, seed=seed + 1)
+    files = write_apolloscape(raw_dir, n_files=6, frames_per_file=100, seed=demo.seed)  # ~12k samples
+    test_input, test_gt, test_considered = write_apolloscape_test(test_dir, seed=demo.seed + 1)
     console.print(f"{len(files)} train-format files in {raw_dir}; test input {test_input.name}")
     console.rule("2/6 prepare point-set shards")
-    dm = make_datamodule("apolloscape", [raw_dir], None, augment_rotation=True, seed=seed, cache=work / "cache")
+    cfg = resolve_train("apolloscape", epochs=demo.epochs, seed=demo.seed, schedule=demo.schedule)
+    dm = datamodule_for(cfg, [raw_dir], None, cache=work / "cache")
     prepare(dm, show=True)
     dm.setup()
-    console.rule(f"3/6 train UST ({epochs} epochs)")
-    result = train(
-        dm,
-        run_dir,
-        epochs=epochs,
-        seed=seed,
-        model_kw={"target_branch": True, "dec_output": "residual", "context_range": dm.context_option()},
-    )
+    console.rule(f"3/6 train UST ({cfg.epochs} epochs)")
+    result = train(dm, run_dir, cfg)
     console.rule("4/6 evaluate UST and constant velocity on the held-out files")
     records = _score_rows(dm, [(result.best, None), (None, "cv")], raw_dir, 256)
     console.rule("5/6 leaderboard round trip: predict the synthetic test input, score it like the official evaluator")
     model, _, _ = load_predictor(result.best, None, dm.spec.hist_steps, dm.spec.fut_steps)
     res_file, _ = predict_submission(model, dm, test_input, work / "submission")
     scores = score_apolloscape(res_file, test_gt, test_considered)
-    out.print(DATASETS["apolloscape"].leaderboard.table(records))
+    out.print(paper_table(DATASETS["apolloscape"].leaderboard.table, records))
     ust, cv = (r["metrics"] for r in records)
     out.print(
         f"ApolloScape-format: UST WSADE {ust['wsade']:.3f} vs CV {cv['wsade']:.3f} "
@@ -99,12 +93,12 @@ def run_demo(
         f"vehicles, where the leader's braking is only visible in the context: ADE {ust['ade_vehicle']:.3f} vs "
         f"{cv['ade_vehicle']:.3f}. Test submission scored WSADE {scores['wsade']:.3f}, WSFDE {scores['wsfde']:.3f}."
     )
-    if lane_epochs > 0:
-        _demo_argoverse(work, lane_epochs, seed, console, out, prepare)
+    if demo.lane_epochs > 0:
+        _demo_argoverse(work, demo, console, out, prepare)
     return time.perf_counter() - t0
 
 
-def _demo_argoverse(work: Path, epochs: int, seed: int, console: Console, out: Console, prepare: Any) -> None:
+def _demo_argoverse(work: Path, demo: DemoConfig, console: Console, out: Console, prepare: Any) -> None:
     """Synthetic Argoverse with lane maps: the centerline decoder against CV, NN+map and LSTM+map (the paper's Table II
     baselines; the LSTM is cheap, so it gets 5x the epochs), and one scene figure."""
     import numpy as np
@@ -115,21 +109,24 @@ def _demo_argoverse(work: Path, epochs: int, seed: int, console: Console, out: C
     console.rule("6/6 Argoverse-format sequences with a lane map: the centerline multimodal decoder (K = 6)")
     av_dir, run_dir = work / "raw" / "argoverse", work / "run_argoverse"
     _fresh(av_dir, run_dir)
-    csv_dir, map_dir = write_argoverse(av_dir, n_sequences=200, seed=seed)
-    dm = make_datamodule("argoverse", [csv_dir], None, seed=seed, cache=work / "cache", map_dir=map_dir)
+    csv_dir, map_dir = write_argoverse(av_dir, n_sequences=200, seed=demo.seed)
+    cfg = resolve_train(
+        "argoverse",
+        decoder="centerline",
+        epochs=demo.lane_epochs,
+        seed=demo.seed,
+        schedule=demo.schedule,
+        dec_output=demo.lane_dec_output,
+        augment_rotation=demo.lane_augment_rotation,
+    )
+    dm = datamodule_for(cfg, [csv_dir], None, cache=work / "cache", map_dir=map_dir)
     prepare(dm, show=False)
     dm.setup()
-    result = train(
-        dm,
-        run_dir,
-        epochs=epochs,
-        seed=seed,
-        model_kw={"decoder": "centerline", "target_branch": True, "dec_output": "residual", "context_range": 50.0},
-    )
-    lstm_map = train(dm, work / "run_argoverse_lstm_map", epochs=5 * epochs, seed=seed, progress=False,
-                     model_kw={"network": "lstm_map", "context_range": 50.0})  # fmt: skip
+    result = train(dm, run_dir, cfg)
+    lstm_cfg = replace(cfg, network="lstm_map", epochs=demo.lstm_map_epoch_factor * demo.lane_epochs)
+    lstm_map = train(dm, work / "run_argoverse_lstm_map", lstm_cfg, progress=False)
     runs = [(result.best, None), (lstm_map.best, None), (None, "nn_map"), (None, "cv")]
-    out.print(DATASETS["argoverse"].leaderboard.table(_score_rows(dm, runs, csv_dir, 64)))
+    out.print(paper_table(DATASETS["argoverse"].leaderboard.table, _score_rows(dm, runs, csv_dir, 64)))
     model, _, _ = load_predictor(result.best, None, dm.spec.hist_steps, dm.spec.fut_steps)
     val = dm.dataset("val")
     n_lanes = val.data.lanes.num_lanes if val.data.lanes is not None else None

@@ -30,7 +30,7 @@ from typing import Any, Final
 from ust_bench import paths
 from ust_bench.atomic import atomic_write_text
 from ust_bench.bench.ablate import ABLATIONS, DEFAULT_SEEDS, ablation_table, plot_refinement, run_ablation
-from ust_bench.bench.tables import to_markdown
+from ust_bench.bench.tables import paper_table, to_markdown
 from ust_bench.datasets import DATASETS
 
 
@@ -90,41 +90,30 @@ def _saved(path: Path, make: Callable[[], dict[str, Any]], results: Path) -> dic
 def _baseline_record(
     out: Path, dataset: str, baseline: str, raw: Path, split: str, test: tuple[Path, Path] | None
 ) -> dict[str, Any]:
-    from ust_bench.bench.records import data_label, make_record, short_label
-    from ust_bench.bench.runner import evaluate, predictor_with_data, score_submission
+    from ust_bench.bench.workflow import score
+    from ust_bench.config import resolve_eval
 
-    model, name, info, dm = predictor_with_data(dataset, None, baseline, test[0] if test else raw, None)
+    ecfg = resolve_eval(dataset, split=split, record=False)
     if test is not None:
-        test_input, gt = test
-        values, count = score_submission(model, dm, test_input, gt, _submissions(out, dataset, name))
-        return make_record(dataset, name, "test", data_label(test_input, None), short_label(test_input, None),
-                           values, count, info | {"gt": str(gt)})  # fmt: skip
-    dm.prepare_data()
-    dm.setup()
-    values, count = evaluate(model, dm.loader(split, batch_size=256), list(dm.spec.metrics))
-    return make_record(dataset, name, split, data_label(raw, None), short_label(raw, None), values, count, info)
-
-
-def _submissions(out: Path, dataset: str, name: str) -> Path:
-    """Where a test row's submission files are kept (so the row can be audited)."""
-    import re
-
-    slug = re.sub(r"[^A-Za-z0-9_.-]+", "_", name)
-    return out / "submissions" / f"{dataset}-{slug}-{time.strftime('%Y%m%d-%H%M%S')}"
+        return score(ecfg, baseline=baseline, raw=[test[0]], gt=test[1], submissions=out / "submissions").record
+    return score(ecfg, baseline=baseline, raw=[raw]).record
 
 
 def _test_record(out: Path, dataset: str, train_record: dict[str, Any], test_input: Path, gt: Path) -> dict[str, Any]:
     """A trained run's best checkpoint scored once on the official test set (the leaderboard's file scorer)."""
-    from ust_bench.bench.records import data_label, make_record, short_label
-    from ust_bench.bench.runner import predictor_with_data, score_submission
+    from ust_bench.bench.workflow import score
+    from ust_bench.config import resolve_eval
 
-    ckpt = Path(train_record["checkpoint"])
-    model, name, info, dm = predictor_with_data(dataset, ckpt, None, test_input, None)
-    values, count = score_submission(model, dm, test_input, gt, _submissions(out, dataset, name))
     keep = {k: train_record[k] for k in ("seed", "epochs", "train_seconds", "machine", "ablation", "variant")
             if k in train_record}  # fmt: skip
-    return make_record(dataset, name, "test", data_label(test_input, None), short_label(test_input, None),
-                       values, count, info | {"gt": str(gt)}, **keep)  # fmt: skip
+    return score(
+        resolve_eval(dataset, record=False),
+        checkpoint=Path(train_record["checkpoint"]),
+        raw=[test_input],
+        gt=gt,
+        submissions=out / "submissions",
+        extra=keep,
+    ).record
 
 
 def reproduce(
@@ -220,7 +209,7 @@ def write_results(out: Path, names: list[str], *, seconds: float, budget: Budget
         plan = entry.reproduction
         assert plan is not None and entry.leaderboard is not None
         lines += [f"## {name}", "", f"Training data: `{plan.train}` (the data root's copy of the public release).", ""]
-        lines += [to_markdown(entry.leaderboard.table(records)), ""]
+        lines += [to_markdown(paper_table(entry.leaderboard.table, records)), ""]
         for what in plan.groups:
             table = ablation_table(name, what, records)
             if table is not None:

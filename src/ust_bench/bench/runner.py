@@ -15,6 +15,7 @@ import torch
 from lightning.pytorch.callbacks import ModelCheckpoint, RichProgressBar
 from lightning.pytorch.loggers import CSVLogger
 
+from ust_bench.config import MODEL_FIELDS, TrainConfig
 from ust_bench.data.batch import Batch
 from ust_bench.data.datamodule import PointSetDataModule
 from ust_bench.data.spec import DatasetSpec
@@ -31,11 +32,11 @@ def make_datamodule(
     *,
     context_range: float | None = None,
     align_heading: bool = False,
-    batch_size: int = 128,
+    batch_size: int = TrainConfig.batch_size,
     augment_rotation: bool = False,
     augment_drop: float = 0.0,
     train_full_tracks: bool = False,
-    seed: int = 0,
+    seed: int = TrainConfig.seed,
     cache: Path | None = None,
     map_dir: Path | None = None,
     fold: str | None = None,
@@ -70,50 +71,56 @@ def make_datamodule(
     )
 
 
-def model_options(
-    dm: PointSetDataModule,
+def datamodule_for(
+    cfg: TrainConfig,
+    raw: list[Path] | Path | None,
+    data: Path | None,
     *,
-    network: str = "ust",
-    decoder: str = "lstm",
-    lr: float = 3e-4,
-    target_branch: bool = True,
-    context_dropout: float = 0.0,
-    dec_output: str = "residual",
-    dec_state: bool = True,
-    features: str = "xy,t,v,type,id",
-    iterations: int = 2,
-    type_weights: str = "none",
-    schedule: str = "constant",
-    num_modes: int | None = None,
-    fold: str | None = None,
-    augment_drop: float = 0.0,
-    train_full_tracks: bool = False,
-) -> dict[str, Any]:
-    """The Forecaster hyper-parameters of a training run on ``dm`` (``train``'s options; ``ablate`` and
-    ``reproduce`` override some): the windowing it was prepared with is recorded beside them."""
-    return {
-        "network": network,
-        "decoder": decoder,
-        "lr": lr,
-        "target_branch": target_branch,
-        "context_dropout": context_dropout,
-        "dec_output": dec_output,
-        "dec_state": dec_state,
-        "features": features,
-        "iterations": iterations,
-        "type_weights": class_weights(type_weights, dm.manifest, dm.train_splits()),
-        "schedule": schedule,
+    map_dir: Path | None = None,
+    cache: Path | None = None,
+    workers: int | None = None,
+) -> PointSetDataModule:
+    """The training datamodule of a resolved :class:`~ust_bench.config.TrainConfig`."""
+    return make_datamodule(
+        cfg.dataset,
+        raw,
+        data,
+        context_range=cfg.context_range,
+        align_heading=cfg.align_heading,
+        batch_size=cfg.batch_size,
+        augment_rotation=cfg.augment_rotation,
+        augment_drop=cfg.augment_drop,
+        train_full_tracks=cfg.train_full_tracks,
+        seed=cfg.seed,
+        cache=cache,
+        map_dir=map_dir,
+        fold=cfg.fold,
+        final_fit=cfg.final_fit,
+        workers=workers,
+    )
+
+
+def model_options(dm: PointSetDataModule, cfg: TrainConfig) -> dict[str, Any]:
+    """The Forecaster hyper-parameters of a training run of ``cfg`` on ``dm``: the config's model fields as they
+    stand, the ones resolved against the data (class weights, modes, the windowing it was prepared with), and the
+    whole resolved config (``run_config``), which the checkpoint keeps."""
+    spec = dm.spec
+    return {name: getattr(cfg, name) for name in MODEL_FIELDS} | {
+        "type_weights": class_weights(cfg.type_weights, dm.manifest, dm.train_splits(), spec.metric_classes),
         "context_range": dm.context_option(),
         "align_heading": dm.entry.store.align_heading(dm.params),
-        "num_modes": num_modes or dm.spec.num_modes,
-        "fold": fold or "",
-        "augment_drop": augment_drop,
-        "train_full_tracks": train_full_tracks,
+        "num_modes": cfg.num_modes or spec.num_modes,
+        "fold": cfg.fold or "",
         "final_fit": dm.final_fit,
+        "metrics": ",".join(spec.metrics),
+        "primary_metric": spec.primary_metric,
+        "dataset": spec.name,
+        "max_epochs": cfg.epochs,
+        "run_config": cfg.to_dict(),
     }
 
 
-def class_weights(value: str, manifest: dict[str, Any], splits: list[str] | None = None) -> str:
+def class_weights(value: str, manifest: dict[str, Any], splits: list[str] | None = None, classes: Any = None) -> str:
     """Per-type loss weights for ``Forecaster(type_weights=...)``.
 
     Args:
@@ -121,20 +128,26 @@ def class_weights(value: str, manifest: dict[str, Any], splits: list[str] | None
             a mean of 1 over the training samples), or six comma-separated numbers (returned as given).
         manifest: the prepared dataset's manifest (its training split's per-type counts).
         splits: the splits trained on (default ``["train"]``; a final fit adds ``"val"``).
+        classes: the leaderboard's metric classes (``DatasetSpec.metric_classes``: name -> (agent types, weight)).
+
+    Raises:
+        ValueError: ``wsade`` for a dataset without weighted metric classes.
     """
-    from ust_bench.data.spec import METRIC_CLASSES, AgentType
+    from ust_bench.data.spec import AgentType
 
     if value in ("", "none"):
         return ""
     if value != "wsade":
         return value
+    if not classes:
+        raise ValueError("--type-weights wsade needs a dataset with weighted metric classes (ApolloScape)")
     per_type: dict[str, int] = {}
     for split in splits or ["train"]:
         for name, n in manifest["splits"][split]["per_type"].items():
             per_type[name] = per_type.get(name, 0) + n
     weights = [0.0] * len(AgentType)
     total = sum(per_type.values())
-    for _, (types, w) in METRIC_CLASSES.items():
+    for _, (types, w) in classes.items():
         n = sum(per_type[AgentType(t).name.lower()] for t in types)
         for t in types:
             weights[int(t)] = w * total / max(n, 1)
@@ -193,41 +206,29 @@ def _log_interval(dm: PointSetDataModule, limit_train_batches: int | float | Non
 def train(
     dm: PointSetDataModule,
     run_dir: Path,
+    cfg: TrainConfig,
     *,
-    epochs: int = 50,
-    seed: int = 0,
     resume: bool = False,
-    devices: int | str = 1,
-    num_nodes: int = 1,
-    strategy: str = "auto",
     accelerator: str = "cpu",
     progress: bool = True,
-    limit_train_batches: int | float | None = None,
-    model_kw: dict[str, Any] | None = None,
 ) -> TrainResult:
-    """Train a Forecaster on a datamodule; checkpoints (best and last) go to ``run_dir/checkpoints``.
+    """Train a Forecaster of ``cfg`` on a datamodule; checkpoints (best and last) go to ``run_dir/checkpoints``.
 
     Args:
-        dm: the data (prepared or raw).
+        dm: the data (prepared or raw), as :func:`datamodule_for` builds it from ``cfg``.
         run_dir: the run directory (checkpoints, CSV logs, ``run.json``).
-        epochs: max epochs (paper: 50).
-        seed: seeds torch, numpy and Python, and the data order; CPU runs are reproducible.
+        cfg: the resolved settings (epochs, seed, the model, Lightning's devices, num_nodes and strategy); the seed
+            seeds torch, numpy and Python, and the data order, so CPU runs are reproducible.
         resume: continue from ``run_dir/checkpoints/last.ckpt``.
-        devices, num_nodes, strategy, accelerator: passed to ``lightning.Trainer`` (DDP on a cluster).
-        progress: show a rich progress bar.
-        limit_train_batches: passed to the Trainer (for quick runs).
-        model_kw: Forecaster hyper-parameters.
+        accelerator: passed to ``lightning.Trainer``.
+        progress: show a rich progress bar (on stderr).
     """
     t0 = time.perf_counter()
     _quiet_lightning()
+    epochs, seed, limit_train_batches = cfg.epochs, cfg.seed, cfg.limit_train_batches
     L.seed_everything(seed, workers=True, verbose=False)
     spec = dm.spec
-    kw = {
-        "metrics": ",".join(spec.metrics),
-        "primary_metric": spec.primary_metric,
-        "dataset": spec.name,
-        "max_epochs": epochs,
-    } | (model_kw or {})
+    kw = model_options(dm, cfg)
     ckpt_dir = run_dir / "checkpoints"
     last = ckpt_dir / "last.ckpt"
     if resume and not last.is_file():
@@ -245,13 +246,13 @@ def train(
         checkpoint = ModelCheckpoint(dirpath=ckpt_dir, filename="best", monitor=monitor, mode="min", save_top_k=1)
         callbacks.insert(0, checkpoint)
     if progress:
-        callbacks.append(RichProgressBar())
+        callbacks.append(RichProgressBar(console_kwargs={"stderr": True}))  # stdout carries only results
     trainer = L.Trainer(
         max_epochs=epochs,
         accelerator=accelerator,
-        devices=devices,
-        num_nodes=num_nodes,
-        strategy=strategy,
+        devices=int(cfg.devices) if cfg.devices.isdigit() else cfg.devices,
+        num_nodes=cfg.num_nodes,
+        strategy=cfg.strategy,
         callbacks=callbacks,
         logger=_loggers(run_dir, resume),
         use_distributed_sampler=False,  # the datamodule shards itself, never repeating an evaluation sample
@@ -283,7 +284,8 @@ def train(
             "data": str(dm.resolve_dir()),
             "epochs": epochs,
             "seed": seed,
-            "hparams": dict(model.hparams),
+            "config": cfg.to_dict(),
+            "hparams": {k: v for k, v in model.hparams.items() if k != "run_config"},
             "best": str(best),
             "best_score": None if score is None else float(score),
             "monitor": monitor,
@@ -462,8 +464,10 @@ def predictor_with_data(
     data: Path | None,
     map_dir: Path | None = None,
     fold: str | None = None,
+    reuse: PointSetDataModule | None = None,
 ) -> tuple[torch.nn.Module, str, dict[str, Any], PointSetDataModule]:
-    """A model (checkpoint or baseline) and a datamodule windowed as the checkpoint's training data was.
+    """A model (checkpoint or baseline) and a datamodule windowed as the checkpoint's training data was
+    (``reuse``, e.g. the training run's own, when its windowing and fold are those: nothing is discovered twice).
 
     Every recorded windowing value is honoured, a context range of 0 included (the context control); a checkpoint
     that recorded none (or a baseline) gets the dataset's default. On a dataset with folds, ``fold`` defaults to the
@@ -481,6 +485,10 @@ def predictor_with_data(
         if fold is not None and trained != fold:
             raise ValueError(f"{checkpoint} was trained on fold {trained!r}, not {fold!r} (its held-out scene)")
         fold = trained
+    entry = get_dataset(dataset)
+    params = entry.store.params(spec, hp.get("context_range"), bool(hp.get("align_heading", False)))
+    if reuse is not None and reuse.params == params and reuse.fold == fold:
+        return model, name, info, reuse
     dm = make_datamodule(
         dataset,
         raw,

@@ -33,6 +33,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ust_bench.config import DEFAULT_FEATURES
 from ust_bench.data.batch import Batch
 from ust_bench.data.schema import F_HAS_VEL, F_IS_TARGET, F_T, F_TYPE, F_VX, F_VY, F_X, F_Y, NUM_POINT_FIELDS
 from ust_bench.data.spec import NUM_AGENT_TYPES
@@ -41,7 +42,6 @@ from ust_bench.models.layers import PointMLP, masked_max, pad_points, scatter_ma
 #: Feature groups of the paper's input-representation ablation, and the input columns each one adds.
 #: ``v`` carries ``has_vel`` with the velocity: a zero velocity is otherwise ambiguous (still vs. unknown).
 FEATURE_GROUPS: Final[dict[str, int]] = {"xy": 2, "t": 1, "v": 3, "type": NUM_AGENT_TYPES, "id": 1}
-DEFAULT_FEATURES: Final[str] = "xy,t,v,type,id"
 REFINE_INPUTS: Final[tuple[str, ...]] = ("points", "embedding")
 #: How packed points are max-pooled: ``segment_max`` (the model's) or the identical ``scatter_max`` (ONNX export).
 POOLS: Final[tuple[str, ...]] = ("segment", "scatter")

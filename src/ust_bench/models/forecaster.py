@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from ust_bench import registry
+from ust_bench.config import TrainConfig
 from ust_bench.data.batch import Batch
 from ust_bench.data.spec import NUM_AGENT_TYPES
 from ust_bench.metrics import build_metrics, metric_kwargs
@@ -29,6 +30,9 @@ from ust_bench.models.ust import build_ust
 
 #: Networks the module can train: UST itself, or a trainable baseline (one home: ``ust_bench.registry``).
 NETWORKS: tuple[str, ...] = registry.NETWORKS
+#: The defaults of every hyper-parameter: the fields of the one run configuration (``ust_bench.config``), so the
+#: module and the CLI cannot disagree.
+_D = TrainConfig
 
 
 def parse_type_weights(spec: str) -> list[float]:
@@ -58,9 +62,9 @@ class Forecaster(L.LightningModule):
         id_weight: scale of the is_target feature.
         hidden: decoder LSTM hidden size (paper: 128).
         dec_dropout: dropout on the decoder input.
-        dec_output: decoder output parameterisation: ``"residual"`` (corrections to constant velocity; the CLI's
-            default and the reported recipe), ``"displacement"`` (per-step displacements, the decoder's own
-            default) or ``"position"``; see ``models/decoders/lstm.py``.
+        dec_output: decoder output parameterisation: ``"residual"`` (corrections to constant velocity),
+            ``"displacement"`` (per-step displacements, the decoder's own default) or ``"position"``; see
+            ``models/decoders/lstm.py``.
         num_modes: K of the stochastic decoders.
         noise_dim: noise width of the variety decoder.
         noise_scale: std of the injected noise.
@@ -83,42 +87,48 @@ class Forecaster(L.LightningModule):
         train_full_tracks: whether the training split also targeted every fully observed track, recorded likewise.
         final_fit: whether it was trained on the training and validation files together (``--final-fit``: the
             last epoch is kept, nothing was selected on validation), recorded likewise.
+        run_config: the whole resolved :class:`~ust_bench.config.TrainConfig` of the run (a dict), kept in the
+            checkpoint for ``info``, ``eval`` and ``export``; the model reads nothing from it.
+
+    Defaults are the fields of :class:`~ust_bench.config.TrainConfig` (``num_modes``: a stochastic decoder's K
+    when the run resolved none; ``type_weights``: the resolved numbers, empty for none).
     """
 
     def __init__(
         self,
         hist_steps: int,
         fut_steps: int,
-        network: str = "ust",
-        decoder: str = "lstm",
-        features: str = "xy,t,v,type,id",
-        width: int = 128,
-        n_layers: int = 2,
-        iterations: int = 2,
-        target_branch: bool = False,
-        context_dropout: float = 0.0,
-        id_weight: float = 1.0,
-        hidden: int = 128,
-        dec_dropout: float = 0.0,
-        dec_output: str = "residual",
-        dec_state: bool = True,
+        network: str = _D.network,
+        decoder: str = _D.decoder,
+        features: str = _D.features,
+        width: int = _D.width,
+        n_layers: int = _D.n_layers,
+        iterations: int = _D.iterations,
+        target_branch: bool = _D.target_branch,
+        context_dropout: float = _D.context_dropout,
+        id_weight: float = _D.id_weight,
+        hidden: int = _D.hidden,
+        dec_dropout: float = _D.dec_dropout,
+        dec_output: str = _D.dec_output,
+        dec_state: bool = _D.dec_state,
         num_modes: int = 6,
-        noise_dim: int = 16,
-        noise_scale: float = 1.0,
-        lr: float = 3e-4,
-        weight_decay: float = 1e-4,
-        max_epochs: int = 50,
-        schedule: str = "constant",
+        noise_dim: int = _D.noise_dim,
+        noise_scale: float = _D.noise_scale,
+        lr: float = _D.lr,
+        weight_decay: float = _D.weight_decay,
+        max_epochs: int = _D.epochs,
+        schedule: str = _D.schedule,
         type_weights: str = "",
         metrics: str = "ade,fde",
         primary_metric: str = "ade",
         dataset: str = "",
         fold: str = "",
         context_range: float | None = None,
-        align_heading: bool = False,
-        augment_drop: float = 0.0,
-        train_full_tracks: bool = False,
-        final_fit: bool = False,
+        align_heading: bool = _D.align_heading,
+        augment_drop: float = _D.augment_drop,
+        train_full_tracks: bool = _D.train_full_tracks,
+        final_fit: bool = _D.final_fit,
+        run_config: dict[str, Any] | None = None,
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
@@ -150,8 +160,8 @@ class Forecaster(L.LightningModule):
             self.net = BASELINES[network](hist_steps, fut_steps, hidden=hidden, dropout=dec_dropout)
         else:
             raise ValueError(f"unknown network {network!r}; valid: {list(NETWORKS)}")
-        if schedule not in ("constant", "cosine"):
-            raise ValueError(f"schedule must be 'constant' or 'cosine', got {schedule!r}")
+        if schedule not in registry.SCHEDULES:
+            raise ValueError(f"schedule must be one of {registry.SCHEDULES}, got {schedule!r}")
         self.register_buffer("type_weight", torch.tensor(parse_type_weights(type_weights)), persistent=False)
         names = [m for m in metrics.split(",") if m]
         base = build_metrics(names, **metric_kwargs(names, fut_steps))

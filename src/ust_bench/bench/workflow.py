@@ -1,0 +1,393 @@
+"""The one orchestration home: train a run, score a model, train and score, folds, test-input scoring.
+
+``cli``, ``ablate``, ``reproduce`` and ``demo`` all go through these functions. They take resolved settings
+(:class:`~ust_bench.config.TrainConfig`, :class:`~ust_bench.config.EvalConfig`), return data (no printing), and
+report through callbacks: ``prepare(dm)`` prepares a datamodule (the CLI's shows a progress bar; the default just
+prepares) and ``note(line)`` receives the warnings and progress lines a user should see (the CLI prints them on
+stderr).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import re
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ust_bench import paths
+from ust_bench.bench.records import append_record, data_label, make_record, short_label
+from ust_bench.bench.runner import (
+    ALL_FOLDS,
+    TrainResult,
+    datamodule_for,
+    evaluate,
+    fold_checkpoint,
+    fold_mean,
+    fold_runs,
+    predictor_with_data,
+    score_submission,
+    split_label,
+    train,
+)
+from ust_bench.config import EvalConfig, TrainConfig
+from ust_bench.data.datamodule import PointSetDataModule
+from ust_bench.datasets import get_dataset
+from ust_bench.models.decoders import DECODERS
+
+#: ``prepare(dm)``: prepare a datamodule's cache (the CLI's draws a progress bar).
+Prepare = Callable[[PointSetDataModule], Any]
+#: ``note(line)``: a warning or progress line for the user.
+Note = Callable[[str], None]
+
+
+def _prepare(dm: PointSetDataModule) -> Any:
+    return dm.prepare_data()
+
+
+def _silent(line: str) -> None:
+    return None
+
+
+def run_name(cfg: TrainConfig) -> str:
+    """A run's default directory name: ``<dataset>-<network>-<decoder>-s<seed>``."""
+    return f"{cfg.dataset}-{cfg.network}-{cfg.decoder}-s{cfg.seed}"
+
+
+def default_run_dir(cfg: TrainConfig) -> Path:
+    """``runs/<run_name>[/<fold>]`` under the home."""
+    return paths.runs_root() / run_name(cfg) / (cfg.fold or "")
+
+
+def finished(run_dir: Path) -> bool:
+    """A run that finished: ``train`` wrote its ``run.json``."""
+    return (run_dir / "run.json").is_file()
+
+
+def interrupted(run_dir: Path) -> bool:
+    """A run that started and did not finish: a ``last.ckpt`` and no ``run.json``."""
+    return (run_dir / "checkpoints" / "last.ckpt").is_file() and not finished(run_dir)
+
+
+def finished_result(run_dir: Path) -> TrainResult:
+    """The result of a finished run, from its ``run.json``."""
+    run = json.loads((run_dir / "run.json").read_text())
+    return TrainResult(
+        best=Path(run["best"]),
+        last=run_dir / "checkpoints" / "last.ckpt",
+        run_dir=run_dir,
+        best_score=run.get("best_score"),
+        seconds=float(run["seconds"]),
+    )
+
+
+def with_lanes_or_fallback(cfg: TrainConfig, dm: PointSetDataModule, note: Note) -> TrainConfig:
+    """``cfg``, or with the map-free ``variety`` decoder when its decoder needs lane maps the data lacks (said)."""
+    if DECODERS[cfg.decoder].needs_lanes and not dm.has_lanes():
+        note(
+            f"warning: {cfg.dataset} has no lane maps here (pass --map-dir), so the {cfg.decoder!r} decoder "
+            "cannot run; falling back to the map-free 'variety' decoder."
+        )
+        return dataclasses.replace(cfg, decoder="variety")
+    return cfg
+
+
+def fit(
+    cfg: TrainConfig,
+    raw: list[Path] | Path | None,
+    data: Path | None,
+    *,
+    out: Path | None = None,
+    map_dir: Path | None = None,
+    resume: bool | None = False,
+    progress: bool = True,
+    prepare: Prepare = _prepare,
+    note: Note = _silent,
+) -> tuple[TrainResult, TrainConfig, PointSetDataModule]:
+    """Train one run of ``cfg``.
+
+    Args:
+        cfg: the resolved settings.
+        raw, data: the training data (raw sources, or a prepared directory).
+        out: the run directory (default: :func:`default_run_dir`).
+        map_dir: lane maps (Argoverse 1).
+        resume: True continues ``out``'s interrupted run; False refuses a directory that holds one; None decides:
+            a finished run is kept (its result returned, nothing trained), an interrupted one resumed.
+        progress: draw Lightning's progress bar (stderr).
+        prepare, note: callbacks (module docstring).
+
+    Returns:
+        (the result, the config as trained: the decoder may have fallen back, the datamodule: prepared and set up
+        unless a finished run was kept).
+    """
+    dm = datamodule_for(cfg, raw, data, map_dir=map_dir)
+    run_dir = out or default_run_dir(cfg)
+    if resume is None and finished(run_dir):
+        note(f"{run_dir}: finished before, kept")
+        return finished_result(run_dir), cfg, dm
+    if raw is not None:
+        prepare(dm)
+    dm.setup()
+    if cfg.final_fit:
+        note(f"final fit: training on {' + '.join(dm.train_splits())}; the last epoch is kept")
+    elif "val" not in dm.available_splits():
+        note("warning: no validation samples in this data: checkpoints are not selected, the last epoch is kept")
+    cfg = with_lanes_or_fallback(cfg, dm, note)
+    if out is None:
+        run_dir = default_run_dir(cfg)
+    go_on = interrupted(run_dir) if resume is None else resume
+    if go_on:
+        note(f"resuming {run_dir}")
+    return train(dm, run_dir, cfg, resume=go_on, progress=progress), cfg, dm
+
+
+@dataclass
+class Score:
+    """One model scored on one split.
+
+    Attributes:
+        name: the table row's model name.
+        split: the split label (``val``, ``test``, a fold's ``eth`` or ``eth/val``).
+        values: metric key -> value.
+        count: samples scored.
+        info: the model's description (checkpoint, hyper-parameters, seed; or the baseline).
+        record: the result record (appended when the config asks for it).
+        submission: the submission directory of a test-input score.
+    """
+
+    name: str
+    split: str
+    values: dict[str, Any]
+    count: int
+    info: dict[str, Any]
+    record: dict[str, Any] = field(default_factory=dict)
+    submission: Path | None = None
+
+
+def combine(model: Any, name: str, info: dict[str, Any], ecfg: EvalConfig) -> tuple[Any, str, dict[str, Any]]:
+    """The predictor an evaluation asks for: ``model`` averaged with the ``ecfg.ensemble`` checkpoints (windowed
+    alike) and over ``ecfg.rotations`` rotations; its row name and description say so.
+
+    Raises:
+        ValueError: an ensemble without a checkpoint, a member windowed differently, or a multimodal model.
+    """
+    from ust_bench.bench.inventory import check_checkpoint
+    from ust_bench.bench.runner import load_predictor
+    from ust_bench.models.ensemble import RotationAveraged, SeedEnsemble
+
+    if ecfg.ensemble:
+        if "checkpoint" not in info:
+            raise ValueError("--ensemble averages checkpoints with --checkpoint's: give a checkpoint")
+        spec = get_dataset(ecfg.dataset).spec
+        members, window = [model], _windowing(info["hparams"])
+        for path in ecfg.ensemble:
+            check_checkpoint(Path(path), ecfg.dataset)
+            member, _, member_info = load_predictor(Path(path), None, spec.hist_steps, spec.fut_steps)
+            if _windowing(member_info["hparams"]) != window:
+                raise ValueError(f"{path}: windowed differently from {info['checkpoint']}; an ensemble shares its data")
+            members.append(member)
+        model = SeedEnsemble(members)
+        name += f" (ensemble of {len(members)})"
+        info = info | {"ensemble": [info["checkpoint"], *ecfg.ensemble]}
+    if ecfg.rotations > 1:
+        model = RotationAveraged(model, ecfg.rotations)
+        name += f" +rot-avg {ecfg.rotations}"
+        info = info | {"rotations": ecfg.rotations}
+    return model, name, info
+
+
+def _windowing(hp: dict[str, Any]) -> tuple[Any, ...]:
+    return hp.get("context_range"), bool(hp.get("align_heading", False)), hp.get("fold") or ""
+
+
+def content_key(*files: Path) -> str:
+    """A data identity from file contents (the official test input and its ground truth): 16 hex digits."""
+    h = hashlib.sha256()
+    for f in files:
+        for p in sorted(Path(f).rglob("*")) if Path(f).is_dir() else [Path(f)]:
+            if p.is_file():
+                h.update(p.name.encode())
+                h.update(p.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def score(
+    ecfg: EvalConfig,
+    *,
+    checkpoint: Path | None = None,
+    baseline: str | None = None,
+    raw: list[Path] | None = None,
+    data: Path | None = None,
+    map_dir: Path | None = None,
+    gt: Path | None = None,
+    considered: Path | None = None,
+    prepare: Prepare = _prepare,
+    note: Note = _silent,
+    extra: dict[str, Any] | None = None,
+    submissions: Path | None = None,
+    reuse: PointSetDataModule | None = None,
+) -> Score:
+    """Score a checkpoint or a baseline on ``ecfg.split`` of the data (windowed as the checkpoint was trained), or,
+    with ``gt``, on the test input ``raw`` through the submission files and the official file scorer (split
+    ``test``; the submission goes under ``submissions``, default ``results/submissions``, and is kept so that the
+    row can be scored again); appends its record when ``ecfg.record``. ``extra`` adds fields to the record;
+    ``reuse`` is a datamodule to score on when it is windowed as the checkpoint needs (the training run's).
+
+    Raises:
+        ValueError: a fitted baseline asked to score a test input alone, an empty split, and the like.
+    """
+    dataset = ecfg.dataset
+    spec = get_dataset(dataset).spec
+    model, name, info, dm = predictor_with_data(
+        dataset, checkpoint, baseline, raw, data, map_dir, fold=ecfg.fold,
+        reuse=reuse if ecfg.split not in ("train", "all") else None,  # a training datamodule augments its train split
+    )  # fmt: skip
+    model, name, info = combine(model, name, info, ecfg)
+    submission = None
+    if gt is not None:
+        if raw is None:
+            raise ValueError("--gt scores the test input: give it with --raw")
+        if hasattr(model, "fit"):
+            raise ValueError(f"{name} needs a training split to fit; it cannot score a test input alone")
+        slug = re.sub(r"[^A-Za-z0-9_.-]+", "_", name)
+        root = submissions or paths.results_root() / "submissions"
+        submission = root / f"{spec.name}-{slug}-{time.strftime('%Y%m%d-%H%M%S')}"
+        values, count = score_submission(model, dm, raw[0] if len(raw) == 1 else list(raw), gt, submission, considered)
+        note(f"submission written to {submission}")
+        split, info, key = "test", info | {"gt": str(gt), "submission": str(submission)}, content_key(*raw, gt)
+    else:
+        if raw is not None:
+            prepare(dm)
+        dm.setup()
+        names = list(ecfg.metrics) or list(spec.metrics)
+        if hasattr(model, "fit"):  # nearest neighbour: its training set is the train split of the same data
+            model.fit(dm.loader("train", batch_size=ecfg.batch_size))
+        values, count = evaluate(model, dm.loader(ecfg.split, batch_size=ecfg.batch_size), names)
+        if count == 0 and ecfg.fold is not None:
+            raise ValueError(f"fold {dm.fold}: no {ecfg.split} samples (are its scene files among --raw?)")
+        split, key = split_label(dm.fold if spec.folds else None, ecfg.split), str(dm.manifest.get("key", ""))
+    record = make_record(
+        dataset, name, split, data_label(raw, data), short_label(raw, data), values, count, info,
+        data_key=key, **(extra or {}),
+    )  # fmt: skip
+    if ecfg.record:
+        record = append_record(record)
+    return Score(name, split, values, count, info, record, submission)
+
+
+def score_folds(
+    ecfg: EvalConfig,
+    split: str,
+    *,
+    checkpoint: Path | None = None,
+    baseline: str | None = None,
+    raw: list[Path] | None = None,
+    data: Path | None = None,
+    prepare: Prepare = _prepare,
+) -> tuple[list[Score], dict[str, Any] | None]:
+    """``eval`` on a dataset with folds: ``--split <fold>`` (its test scene), ``--split all-folds`` (every fold, and
+    their mean: Social-GAN's AVG), or ``--fold F --split train|val|test``. A checkpoint is only scored on the fold it
+    was trained on; for several folds ``checkpoint`` is the folds' run directory (``<dir>/<fold>/checkpoints``).
+
+    Returns:
+        (one score per fold, the folds' mean row or None for one fold).
+    """
+    spec = get_dataset(ecfg.dataset).spec
+    runs = fold_runs(spec, split, ecfg.fold)
+    if len(runs) > 1 and data is not None:
+        raise ValueError(f"--split {split} prepares every fold: give --raw")
+    scores = []
+    for f, s in runs:
+        ckpt = checkpoint
+        if checkpoint is not None and checkpoint.is_dir():
+            ckpt = fold_checkpoint(checkpoint, f) if f is not None else checkpoint
+        elif checkpoint is not None and len(runs) > 1:
+            raise ValueError(f"--split {split} needs a checkpoint per fold: give their run directory")
+        one = dataclasses.replace(ecfg, split=s, fold=f)
+        scores.append(score(one, checkpoint=ckpt, baseline=baseline, raw=raw, data=data, prepare=prepare))
+    from ust_bench.bench.records import shape_metrics
+
+    mean = None
+    if len(scores) > 1:
+        mean = fold_mean([shape_metrics(sc.values, spec) | {"count": sc.count} for sc in scores])
+    return scores, mean
+
+
+def train_folds(
+    cfg: TrainConfig,
+    raw: list[Path],
+    *,
+    out: Path | None = None,
+    progress: bool = True,
+    prepare: Prepare = _prepare,
+    note: Note = _silent,
+) -> tuple[list[Score], dict[str, Any] | None]:
+    """``train --fold all-folds``: every fold under ``<out>/<fold>`` (a finished fold kept, an interrupted one
+    resumed), then each fold's best-on-validation checkpoint scored once on its test scene.
+
+    Raises:
+        ValueError: the dataset has no folds.
+    """
+    spec = get_dataset(cfg.dataset).spec
+    if not spec.folds:
+        raise ValueError(f"{spec.name} has no folds")
+    base = out or paths.runs_root() / run_name(cfg)
+    for fold in spec.folds:
+        run_dir = base / fold
+        note(f"fold {fold}: {'kept' if finished(run_dir) else 'training'} in {run_dir}")
+        fit(dataclasses.replace(cfg, fold=fold), raw, None, out=run_dir, resume=None, progress=progress,
+            prepare=prepare, note=note)  # fmt: skip
+    for fold in spec.folds:  # fail before scoring anything if a fold has no checkpoint
+        fold_checkpoint(base, fold)
+    return score_folds(resolve_eval_for(cfg), ALL_FOLDS, checkpoint=base, raw=raw, prepare=prepare)
+
+
+def resolve_eval_for(cfg: TrainConfig, **options: Any) -> EvalConfig:
+    """The evaluation settings that go with a training run (its dataset; the code's other defaults)."""
+    from ust_bench.config import resolve_eval
+
+    return resolve_eval(cfg.dataset, **options)
+
+
+def train_and_score(
+    cfg: TrainConfig,
+    raw: list[Path] | Path | None,
+    data: Path | None,
+    run_dir: Path,
+    *,
+    split: str = "val",
+    map_dir: Path | None = None,
+    record: bool = False,
+    extra: dict[str, Any] | None = None,
+    prepare: Prepare = _prepare,
+    note: Note = _silent,
+) -> dict[str, Any]:
+    """Train one run (a finished one reused, an interrupted one resumed) and score its best checkpoint on
+    ``split``; returns the result record (appended only when ``record``), with the run's seed, epochs, training
+    seconds and machine."""
+    from ust_bench.bench.records import cpu_model
+
+    result, cfg, dm = fit(cfg, raw, data, out=run_dir, map_dir=map_dir, resume=None, progress=False,
+                          prepare=prepare, note=note)  # fmt: skip
+    raw_list = [raw] if isinstance(raw, Path) else raw
+    scored = score(
+        resolve_eval_for(cfg, split=split, record=record),
+        checkpoint=result.best,
+        raw=raw_list,
+        data=data,
+        map_dir=map_dir,
+        prepare=prepare,
+        reuse=dm,
+        extra={
+            "seed": cfg.seed,
+            "epochs": cfg.epochs,
+            "train_seconds": round(result.seconds, 1),
+            "machine": cpu_model(),
+            **dict(extra or {}),
+        },
+    )
+    return scored.record
