@@ -1,0 +1,92 @@
+"""Prediction-time combinations (``models/ensemble.py``): rotation averaging and seed ensembles."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+import torch
+
+from ust_bench.data.batch import Batch
+from ust_bench.data.datamodule import PointSetDataModule
+from ust_bench.datasets import DATASETS
+from ust_bench.datasets.apolloscape.synthetic import write_apolloscape
+from ust_bench.models.baselines import build_baseline
+from ust_bench.models.ensemble import RotationAveraged, SeedEnsemble, rotate_batch
+from ust_bench.models.ust import build_ust
+
+
+@pytest.fixture(scope="module")
+def batch(tmp_path_factory: pytest.TempPathFactory) -> Batch:
+    root = tmp_path_factory.mktemp("ens")
+    write_apolloscape(root / "raw", n_files=3, frames_per_file=30, seed=2)
+    dm = PointSetDataModule(DATASETS["apolloscape"], raw=root / "raw", cache_root=root / "cache")
+    dm.prepare_data()
+    dm.setup()
+    return dm.dataset("val").__getitems__(list(range(32)))
+
+
+def test_a_full_turn_and_back_is_the_identity(batch: Batch) -> None:
+    back = rotate_batch(rotate_batch(batch, 0.7), -0.7)
+    for name in ("points", "hist", "fut"):
+        assert torch.allclose(getattr(back, name), getattr(batch, name), atol=1e-5), name
+    assert torch.allclose(rotate_batch(batch, 2 * math.pi).hist, batch.hist, atol=1e-5)
+    moved = rotate_batch(batch, math.pi / 2)
+    assert torch.allclose(moved.hist[..., 0], -batch.hist[..., 1], atol=1e-5)  # (x, y) -> (-y, x)
+    # world positions do not move: the frame turns by -theta as the scene turns by theta
+    assert torch.allclose(moved.to_world(moved.fut), batch.to_world(batch.fut), atol=1e-4)
+
+
+def test_rotation_averaging_leaves_an_equivariant_model_unchanged(batch: Batch) -> None:
+    cv = build_baseline("cv", 6, 6).eval()
+    plain = cv(batch).traj  # [B, 1, Tf, 2]
+    averaged = RotationAveraged(cv, 8)(batch).traj
+    assert torch.allclose(averaged, plain, atol=1e-4)
+
+
+def test_rotation_averaging_changes_a_learned_model_and_one_rotation_is_the_model(batch: Batch) -> None:
+    torch.manual_seed(0)
+    net = build_ust(6, 6).eval()
+    with torch.no_grad():
+        plain = net(batch).traj
+        assert torch.equal(RotationAveraged(net, 1)(batch).traj, plain)
+        assert not torch.allclose(RotationAveraged(net, 4)(batch).traj, plain, atol=1e-4)
+
+
+def test_a_seed_ensemble_is_the_mean_and_refuses_modes(batch: Batch) -> None:
+    torch.manual_seed(0)
+    a, b = build_ust(6, 6).eval(), build_ust(6, 6).eval()
+    with torch.no_grad():
+        mean = SeedEnsemble([a, b])(batch).traj
+        assert torch.allclose(mean, (a(batch).traj + b(batch).traj) / 2, atol=1e-6)
+        assert torch.equal(SeedEnsemble([a])(batch).traj, a(batch).traj)
+        variety = build_ust(6, 6, decoder="variety", decoder_kw={"num_modes": 3}).eval()
+        with pytest.raises(ValueError, match="K = 3"):
+            SeedEnsemble([variety])(batch)
+
+
+def test_cli_eval_names_the_combination(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import json
+
+    from typer.testing import CliRunner
+
+    from ust_bench.cli import app
+
+    monkeypatch.setenv("UST_BENCH_HOME", str(tmp_path / "home"))
+    raw = tmp_path / "raw"
+    write_apolloscape(raw, n_files=3, frames_per_file=30, seed=2)
+    run = CliRunner().invoke(app, ["train", "apolloscape", "--raw", str(raw), "--epochs", "1",
+                                   "--limit-train-batches", "1", "--out", str(tmp_path / "run")])  # fmt: skip
+    assert run.exit_code == 0, run.stderr
+    ckpt = run.stdout.strip()
+    base = ["eval", "apolloscape", "--checkpoint", ckpt, "--raw", str(raw), "--json"]
+    one = json.loads(CliRunner().invoke(app, base).stdout)
+    two = CliRunner().invoke(app, [*base, "--ensemble", ckpt, "--rotations", "1"])
+    assert two.exit_code == 0, two.stderr
+    pair = json.loads(two.stdout)  # the same model twice: the same scores
+    assert pair["count"] == one["count"] and pair["ade"]["vehicle"] == pytest.approx(one["ade"]["vehicle"], rel=1e-6)
+    from ust_bench.bench.records import read_records
+
+    names = [r["model"] for r in read_records("apolloscape")]
+    assert names[-1] == "UST (ensemble of 2)" and names[-2] == "UST"
