@@ -1,0 +1,80 @@
+"""Results from records (``bench/pages.py``): the committed pages are exactly what their records generate, and
+``publish`` makes records portable (no machine paths) with their submission files beside them."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from ust_bench.bench.pages import PAGES, RECORDS_DIR, BlockSpec, publish, render_page, update_pages
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize("page", PAGES, ids=str)
+def test_committed_pages_are_generated_from_the_committed_records(page: Path) -> None:
+    text = (ROOT / page).read_text()
+    assert "<!-- BEGIN ust-bench pages:" in text, f"{page} has no generated block"
+    assert render_page(text, ROOT / RECORDS_DIR) == text, f"{page} differs from its records: run `ust-bench pages`"
+
+
+def test_committed_records_name_no_machine_path() -> None:
+    for path in sorted((ROOT / RECORDS_DIR).glob("*.jsonl")):
+        for i, line in enumerate(path.read_text().splitlines(), start=1):
+            rec = json.loads(line)
+            for key in ("data", "checkpoint", "gt"):
+                value = str(rec.get(key, ""))
+                assert not value.startswith("/"), f"{path.name}:{i} [{key}] is a machine path: {value}"
+            if rec.get("split") == "test" and rec.get("submission"):
+                sub = ROOT / RECORDS_DIR / rec["submission"]
+                assert (sub / "prediction_result.txt").is_file(), f"{path.name}:{i}: its submission is not committed"
+
+
+def test_publish_is_portable_and_idempotent(tmp_path: Path) -> None:
+    data_root, home = tmp_path / "data", tmp_path / "home"
+    sub = home / "results" / "submissions" / "apolloscape-UST-1"
+    sub.mkdir(parents=True)
+    (sub / "prediction_result.txt").write_text("1 2 3\n")
+    record = {
+        "dataset": "apolloscape",
+        "model": "UST",
+        "split": "test",
+        "date": "2026-12-20 10:00",
+        "data": f"{data_root}/apolloscape/prediction_test/prediction_test.txt",
+        "checkpoint": f"{home}/runs/ust/checkpoints/best.ckpt",
+        "submission": str(sub),
+        "metrics": {"wsade": 1.2},
+    }
+    out = tmp_path / "records"
+    [added] = publish([record], out, data_root=data_root, home=home)
+    assert added["data"] == "$UST_BENCH_DATA/apolloscape/prediction_test/prediction_test.txt"
+    assert added["checkpoint"] == "$UST_BENCH_HOME/runs/ust/checkpoints/best.ckpt"
+    assert added["date"] == "2026-12-20 10:00"
+    assert (out / added["submission"] / "prediction_result.txt").read_text() == "1 2 3\n"
+    assert publish([record], out, data_root=data_root, home=home) == []  # already there
+    assert len((out / "apolloscape.jsonl").read_text().splitlines()) == 1
+
+
+def test_a_page_block_is_rebuilt_from_records(tmp_path: Path) -> None:
+    records = tmp_path / "docs" / "records"
+    records.mkdir(parents=True)
+    row = {"dataset": "apolloscape", "model": "CV", "split": "test", "date": "d", "data_label": "t", "count": 1,
+           "metrics": {"wsade": 1.4724, "wsfde": 2.7544}, "data_key": "k"}  # fmt: skip
+    (records / "apolloscape.jsonl").write_text(json.dumps(row) + "\n")
+    page = tmp_path / "README.md"
+    page.write_text(
+        "intro\n<!-- BEGIN ust-bench pages: apolloscape split=test -->\nstale 9.999\n<!-- END ust-bench pages -->\n"
+    )
+    assert update_pages(tmp_path, pages=(Path("README.md"),)) == [page]
+    text = page.read_text()
+    assert "9.999" not in text and "1.472" in text and "from 1 records" in text and text.startswith("intro\n")
+    assert update_pages(tmp_path, pages=(Path("README.md"),)) == []  # nothing left to change
+
+
+def test_block_spec() -> None:
+    spec = BlockSpec.parse(" apolloscape split=test model~without_context ")
+    assert spec == BlockSpec("apolloscape", "test", "without context")
+    with pytest.raises(ValueError, match="unknown term"):
+        BlockSpec.parse("apolloscape epochs=50")
