@@ -172,3 +172,15 @@ def test_usage_errors_of_the_installed_command_are_one_line(args: list[str], nam
     assert done.returncode == 2 and done.stdout == ""
     lines = done.stderr.splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ust-bench ") and named in lines[0], done.stderr
+
+
+def test_prepare_table_and_score_write_results_to_stdout_only(trained: dict, tmp_path: Path) -> None:
+    """Each command's result is on stdout and its progress on stderr: prepare's summary table, table's markdown, and
+    score's JSON, which parses whole."""
+    env = {"UST_BENCH_HOME": str(trained["home"])}
+    prepared = invoke("prepare", "apolloscape", "--raw", trained["raw"], "--out", tmp_path / "cache", env=env)
+    assert prepared.exit_code == 0 and "samples" in prepared.stdout and "prepare apolloscape" not in prepared.stdout
+    table = invoke("table", "apolloscape", "--markdown", env=env)
+    assert table.exit_code == 0 and table.stdout.lstrip().startswith("**Table I") and table.stderr == ""
+    as_json = json.loads(invoke("table", "--json", env=env).stdout)
+    assert "apolloscape" in as_json
