@@ -365,9 +365,11 @@ def load_predictor(
         name = checkpoint_name(hp)
         model.eval()
         info: dict[str, Any] = {"checkpoint": str(checkpoint), "hparams": hp}
-        run = Path(checkpoint).parent.parent / "run.json"  # train's record of the run: its seed
+        run = Path(checkpoint).parent.parent / "run.json"  # train's record of the run: seed, seconds
         if run.is_file():
-            info["seed"] = json.loads(run.read_text()).get("seed")
+            recorded = json.loads(run.read_text())
+            info["seed"] = recorded.get("seed")
+            info["train_seconds"] = recorded.get("seconds")
         return model.net, name, info
     if baseline is None:
         raise ValueError("give a checkpoint or a baseline")
