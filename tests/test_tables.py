@@ -145,3 +145,21 @@ def test_no_dataset_module_imports_bench() -> None:
                 modules = [node.module]
             offenders += [f"{path.relative_to(root)}: {m}" for m in modules if m.startswith("ust_bench.bench")]
     assert not offenders
+
+
+def test_a_record_that_predates_a_setting_does_not_split_its_row() -> None:
+    """Seeds of one run whose checkpoints differ only in what they record (an older checkpoint has no run_config)
+    pool into one row; a setting both record and that differs still splits it."""
+    from ust_bench.bench.tables import latest_by_model
+
+    def rec(seed: int, hp: dict) -> dict:
+        return {"model": "UST", "split": "test", "data_key": "k", "seed": seed, "date": f"d{seed}",
+                "metrics": {"wsade": 1.2 + seed / 100}, "hparams": hp}  # fmt: skip
+
+    old = {"max_epochs": 50, "schedule": "cosine"}
+    new = old | {"run_config": {"epochs": 50, "batch_size": 128, "augment_rotation": True}}
+    rows = latest_by_model([rec(1, old), rec(2, old), rec(0, new)])
+    assert [(r["name"], sorted(r["seeds"])) for r in rows] == [("UST", [0, 1, 2])]
+    other = {"max_epochs": 20, "schedule": "cosine"}
+    rows = latest_by_model([rec(1, old), rec(0, new), rec(2, other)])
+    assert sorted(r["name"] for r in rows) == ["UST (20 epochs)", "UST (50 epochs)"]

@@ -109,15 +109,18 @@ def latest_by_model(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
     that tell it from the model's other rows: :func:`run_label`) and ``data_id`` (:func:`data_identity`) added.
     Records of the feature and iteration ablations are left out.
     """
-    latest: dict[tuple[str, str, str, str], dict[Any, dict[str, Any]]] = {}
-    settings: dict[tuple[str, str, str, str], dict[str, Any]] = {}
+    latest: dict[tuple[str, str, str, int], dict[Any, dict[str, Any]]] = {}
+    settings: dict[tuple[str, str, str, int], dict[str, Any]] = {}
     for r in records:
         if r.get("ablation") in ABLATION_ONLY:
             continue
         s = run_settings(r)
-        key = (r.get("model", "?"), r.get("split", "?"), data_identity(r), _canonical(s))
+        base = (r.get("model", "?"), r.get("split", "?"), data_identity(r))
+        # the same run when every setting both record agrees: a record that predates a setting does not split it
+        n = next((k[3] for k in settings if k[:3] == base and _compatible(settings[k], s)), None)
+        key = (*base, len(settings) if n is None else n)
         latest.setdefault(key, {})[r.get("seed")] = r  # oldest first: the newest of each seed stays
-        settings[key] = s
+        settings[key] = settings.get(key, {}) | s
     by_model: dict[str, list[dict[str, Any]]] = {}
     for key in latest:
         by_model.setdefault(key[0], []).append(settings[key])
@@ -131,13 +134,19 @@ def latest_by_model(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return rows
 
 
+def _compatible(a: dict[str, Any], b: dict[str, Any]) -> bool:
+    """Whether two runs' settings agree on every setting both record."""
+    return all(_canonical(a[k]) == _canonical(b[k]) for k in a.keys() & b.keys())
+
+
 def run_label(settings: dict[str, Any], others: list[dict[str, Any]]) -> str:
     """The settings that tell a run from the other runs of its model (``others``, its own included): each setting
     whose value is not the same in all of them, ``""`` when none differs. E.g. ``"50 epochs"``, ``"final fit"``,
-    ``"20 epochs, schedule=constant"``; a setting a run does not record shows as ``?``."""
+    ``"20 epochs, schedule=constant"``. A setting only some runs record tells nothing apart; where the recorded
+    values differ, a run that does not record it shows ``?``."""
     missing = object()
     keys = sorted({k for s in others for k in s}, key=lambda k: (_LABEL_ORDER.index(k) if k in _LABEL_ORDER else 99, k))
-    differ = [k for k in keys if len({_canonical(s.get(k, missing)) for s in others}) > 1]
+    differ = [k for k in keys if len({_canonical(s[k]) for s in others if k in s}) > 1]  # recorded values only
     return ", ".join(_describe(k, settings[k] if k in settings else missing, missing) for k in differ)
 
 
