@@ -1,9 +1,11 @@
 """Argoverse 1 and 2 motion forecasting (paper Tables II and IV, Fig. 6): one window per sequence, the AGENT (AV1)
 or focal (AV2) track as target, candidate centerlines from the lane maps.
 
-Everything that knows Argoverse's formats lives in this folder: ``reader.py`` (AV1 CSVs, AV2 scenario parquet),
-``maps.py`` (AV1 vector-map XML, AV2 log-map JSON, the candidate search), ``centerlines.py`` (the lane-table rows),
-``synthetic.py`` (the embedded default's writer), ``leaderboard.py`` (the argoverse-api metric on prediction
+Everything that knows Argoverse's formats lives in this folder: ``reader.py`` (the registry's reader functions) over
+``av1.py`` (AV1 CSVs), ``av2.py`` (AV2 scenario parquet) and ``sequence.py`` (what both share); ``maps.py`` (which
+map a recording reads) over ``lanes.py`` (the lane map and its index), ``av1_map.py`` (AV1 vector-map XML),
+``av2_map.py`` (AV2 log-map JSON) and ``candidates.py`` (the candidate search); ``centerlines.py`` (the lane-table
+rows), ``synthetic.py`` (the embedded default's writer), ``leaderboard.py`` (the argoverse-api metric on prediction
 files and the submission writer) and ``spec.py`` (the datasets' facts and Table II as data). This module builds the
 two registry entries and imports nothing heavy.
 """

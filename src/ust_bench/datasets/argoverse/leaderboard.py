@@ -7,7 +7,7 @@ Table II; see PROTOCOLS.md), vectorised with numpy, for a predictions file again
   ``[K, 30, 2]`` (K >= 1 modes, the 30 future steps, x/y in city metres) and optionally ``prob_<id>`` of shape
   ``[K]``. ``ust-bench predict argoverse`` writes it with :func:`write_argoverse_predictions`.
 - **Ground truth.** The ``AGENT`` track of every ``*.csv`` in the directory (read with
-  :func:`~ust_bench.datasets.argoverse.reader.read_av1_csv`); its future is steps 20..49 (the 30 timestamps after the 20
+  :func:`~ust_bench.datasets.argoverse.av1.read_av1_csv`); its future is steps 20..49 (the 30 timestamps after the 20
   observed ones).
 - **Choosing the modes.** With probabilities: a stable sort by descending probability, the first ``k`` kept (and
   renormalised; that only matters to the probability-weighted variants, which are not returned). Without: the first

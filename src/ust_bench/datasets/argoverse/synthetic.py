@@ -9,7 +9,7 @@ Formats written (argoverse-api's forecasting loader and map API, av2-api's ``dat
   are seen only within the AV's sensor range and come and go (occlusions, a new track id after some gaps), with
   UUID-like ids, in city-frame metres far from 0 (the extent of the real sample's coordinates of that city);
 - the lane map as an Argoverse 1 vector map ``pruned_argoverse_<CITY>_<id>_vector_map.xml`` (argoverse-api
-  ``vector_map_loader.py``; :func:`~.maps.write_av1_vector_map`) and the same lanes as an Argoverse 2
+  ``vector_map_loader.py``; :func:`~.av1_map.write_av1_vector_map`) and the same lanes as an Argoverse 2
   ``log_map_archive_<CITY>_<id>.json`` (av2-api ``map_api.py``; :func:`write_av2_map_json`).
 
 The traffic is the urban street of :mod:`ust_bench.datasets.traffic` (:func:`~ust_bench.datasets.traffic.simulate`, IDM
@@ -709,7 +709,7 @@ def write_av2_map_json(path: str | Path, lane_map: LaneMap, *, z: float = 0.0, l
     m), ``predecessors``, ``successors``, ``left_neighbor_id``/``right_neighbor_id`` (id or null),
     ``is_intersection``, ``lane_type`` and lane-mark types derived from the neighbours. ``drivable_areas`` and
     ``pedestrian_crossings`` are written empty. Floats are written in full precision, so
-    :func:`~ust_bench.datasets.argoverse.maps.read_av2_map` gives back the same centerlines. The AV1-only fields
+    :func:`~ust_bench.datasets.argoverse.av2_map.read_av2_map` gives back the same centerlines. The AV1-only fields
     ``turn_direction`` and ``has_traffic_control`` have no place in the format and are not written.
 
     Args:
