@@ -31,6 +31,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/prepare_ngsim.py
 	$(BIN)/python benchmarks/train_throughput.py
 	$(BIN)/python benchmarks/latency.py
+	$(BIN)/python benchmarks/map_recall.py
 
 clean:
 	rm -rf $(VENV) .ust_bench_cache runs results
