@@ -30,11 +30,12 @@ from ust_bench.bench.runner import (
     fold_mean,
     fold_runs,
     predictor_with_data,
+    recorded_windowing,
     score_submission,
     split_label,
     train,
 )
-from ust_bench.config import EvalConfig, TrainConfig
+from ust_bench.config import EvalConfig, TrainConfig, resolve_eval
 from ust_bench.data.datamodule import PointSetDataModule
 from ust_bench.datasets import get_dataset
 from ust_bench.models.decoders import DECODERS
@@ -45,7 +46,8 @@ Prepare = Callable[[PointSetDataModule], Any]
 Note = Callable[[str], None]
 
 
-def _prepare(dm: PointSetDataModule) -> Any:
+def prepare_only(dm: PointSetDataModule) -> Any:
+    """The default ``prepare``: prepare the cache, with no progress shown."""
     return dm.prepare_data()
 
 
@@ -105,7 +107,7 @@ def fit(
     map_dir: Path | None = None,
     resume: bool | None = False,
     progress: bool = True,
-    prepare: Prepare = _prepare,
+    prepare: Prepare = prepare_only,
     note: Note = _silent,
 ) -> tuple[TrainResult, TrainConfig, PointSetDataModule]:
     """Train one run of ``cfg``.
@@ -183,7 +185,7 @@ def combine(model: Any, name: str, info: dict[str, Any], ecfg: EvalConfig) -> tu
         if "checkpoint" not in info:
             raise ValueError("--ensemble averages checkpoints with --checkpoint's: give a checkpoint")
         spec = get_dataset(ecfg.dataset).spec
-        members, window = [model], _windowing(info["hparams"])
+        members, window = [model], _windowing(info["hparams"])  # one data for all members
         for path in ecfg.ensemble:
             check_checkpoint(Path(path), ecfg.dataset)
             member, _, member_info = load_predictor(Path(path), None, spec.hist_steps, spec.fut_steps)
@@ -201,7 +203,7 @@ def combine(model: Any, name: str, info: dict[str, Any], ecfg: EvalConfig) -> tu
 
 
 def _windowing(hp: dict[str, Any]) -> tuple[Any, ...]:
-    return hp.get("context_range"), bool(hp.get("align_heading", False)), hp.get("fold") or ""
+    return (*recorded_windowing(hp), hp.get("fold") or "")
 
 
 def content_key(*files: Path) -> str:
@@ -225,7 +227,7 @@ def score(
     map_dir: Path | None = None,
     gt: Path | None = None,
     considered: Path | None = None,
-    prepare: Prepare = _prepare,
+    prepare: Prepare = prepare_only,
     note: Note = _silent,
     extra: dict[str, Any] | None = None,
     submissions: Path | None = None,
@@ -287,7 +289,7 @@ def score_folds(
     baseline: str | None = None,
     raw: list[Path] | None = None,
     data: Path | None = None,
-    prepare: Prepare = _prepare,
+    prepare: Prepare = prepare_only,
 ) -> tuple[list[Score], dict[str, Any] | None]:
     """``eval`` on a dataset with folds: ``--split <fold>`` (its test scene), ``--split all-folds`` (every fold, and
     their mean: Social-GAN's AVG), or ``--fold F --split train|val|test``. A checkpoint is only scored on the fold it
@@ -323,7 +325,7 @@ def train_folds(
     *,
     out: Path | None = None,
     progress: bool = True,
-    prepare: Prepare = _prepare,
+    prepare: Prepare = prepare_only,
     note: Note = _silent,
 ) -> tuple[list[Score], dict[str, Any] | None]:
     """``train --fold all-folds``: every fold under ``<out>/<fold>`` (a finished fold kept, an interrupted one
@@ -338,19 +340,15 @@ def train_folds(
     base = out or paths.runs_root() / run_name(cfg)
     for fold in spec.folds:
         run_dir = base / fold
-        note(f"fold {fold}: {'kept' if finished(run_dir) else 'training'} in {run_dir}")
+        if finished(run_dir):
+            note(f"fold {fold}: already trained ({run_dir}), kept")
+            continue
+        note(f"fold {fold}: {'resuming' if interrupted(run_dir) else 'training'} in {run_dir}")
         fit(dataclasses.replace(cfg, fold=fold), raw, None, out=run_dir, resume=None, progress=progress,
             prepare=prepare, note=note)  # fmt: skip
     for fold in spec.folds:  # fail before scoring anything if a fold has no checkpoint
         fold_checkpoint(base, fold)
-    return score_folds(resolve_eval_for(cfg), ALL_FOLDS, checkpoint=base, raw=raw, prepare=prepare)
-
-
-def resolve_eval_for(cfg: TrainConfig, **options: Any) -> EvalConfig:
-    """The evaluation settings that go with a training run (its dataset; the code's other defaults)."""
-    from ust_bench.config import resolve_eval
-
-    return resolve_eval(cfg.dataset, **options)
+    return score_folds(resolve_eval(cfg.dataset), ALL_FOLDS, checkpoint=base, raw=raw, prepare=prepare)
 
 
 def train_and_score(
@@ -363,7 +361,7 @@ def train_and_score(
     map_dir: Path | None = None,
     record: bool = False,
     extra: dict[str, Any] | None = None,
-    prepare: Prepare = _prepare,
+    prepare: Prepare = prepare_only,
     note: Note = _silent,
 ) -> dict[str, Any]:
     """Train one run (a finished one reused, an interrupted one resumed) and score its best checkpoint on
@@ -375,7 +373,7 @@ def train_and_score(
                           prepare=prepare, note=note)  # fmt: skip
     raw_list = [raw] if isinstance(raw, Path) else raw
     scored = score(
-        resolve_eval_for(cfg, split=split, record=record),
+        resolve_eval(cfg.dataset, split=split, record=record),
         checkpoint=result.best,
         raw=raw_list,
         data=data,
