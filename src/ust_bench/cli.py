@@ -344,10 +344,6 @@ def train_cmd(
     all_folds = fold == "all-folds"
     options["fold"] = None if all_folds else fold
     spec = DATASETS[dataset.value].spec
-    if fold is not None and not spec.folds:
-        fail(f"{dataset.value} has no folds; drop --fold")
-    if fold is not None and not all_folds and fold not in spec.folds:
-        fail(f"unknown fold {fold!r} of {dataset.value}; valid: {', '.join(spec.folds)}, all-folds")
     try:
         cfg, sources = resolve_train_sources(dataset.value, **options)
     except USER_ERRORS as e:
@@ -482,7 +478,9 @@ def eval_cmd(
         rotations=rotations,
         ensemble=[str(_checkpoint_arg(p, dataset.value)) for p in ensemble or []],
     )
-    prep = _prepare_quietly if as_json else prepare_with_progress
+    from ust_bench.bench.workflow import prepare_only
+
+    prep = prepare_only if as_json else prepare_with_progress
     try:
         folds_dir = bool(spec.folds) and checkpoint is not None and checkpoint.is_dir()
         ckpt = checkpoint if folds_dir or checkpoint is None else _checkpoint_arg(checkpoint, dataset.value)
@@ -510,10 +508,6 @@ def eval_cmd(
     for k, v in sc.values.items():
         t.add_row(k, ", ".join(f"{x:.3f}" for x in v) if isinstance(v, list) else f"{v:.4f}")
     stdout.print(t)
-
-
-def _prepare_quietly(dm: Any) -> None:
-    dm.prepare_data()
 
 
 def _check_split(spec: Any, split: str) -> None:

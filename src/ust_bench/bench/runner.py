@@ -479,7 +479,8 @@ def predictor_with_data(
     Raises:
         ValueError: a checkpoint trained on another fold than ``fold``.
     """
-    spec = get_dataset(dataset).spec
+    entry = get_dataset(dataset)
+    spec = entry.spec
     model, name, info = load_predictor(checkpoint, baseline, spec.hist_steps, spec.fut_steps)
     hp = info.get("hparams", {})
     if spec.folds and checkpoint is not None:
@@ -487,20 +488,19 @@ def predictor_with_data(
         if fold is not None and trained != fold:
             raise ValueError(f"{checkpoint} was trained on fold {trained!r}, not {fold!r} (its held-out scene)")
         fold = trained
-    entry = get_dataset(dataset)
-    params = entry.store.params(spec, hp.get("context_range"), bool(hp.get("align_heading", False)))
-    if reuse is not None and reuse.params == params and reuse.fold == fold:
+    context_range, align_heading = recorded_windowing(hp)
+    if reuse is not None and reuse.fold == fold and reuse.params == entry.store.params(spec, *recorded_windowing(hp)):
         return model, name, info, reuse
     dm = make_datamodule(
-        dataset,
-        raw,
-        data,
-        context_range=hp.get("context_range"),
-        align_heading=bool(hp.get("align_heading", False)),
-        map_dir=map_dir,
-        fold=fold,
+        dataset, raw, data, context_range=context_range, align_heading=align_heading, map_dir=map_dir, fold=fold
     )
     return model, name, info, dm
+
+
+def recorded_windowing(hp: dict[str, Any]) -> tuple[float | None, bool]:
+    """The windowing a checkpoint's hyper-parameters record: (context range in the store's unit or None for the
+    dataset's default, heading-aligned); a baseline's empty hyper-parameters give the defaults."""
+    return hp.get("context_range"), bool(hp.get("align_heading", False))
 
 
 #: ``eval --split all-folds``: every fold's test split, and their mean.
