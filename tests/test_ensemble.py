@@ -1,4 +1,4 @@
-"""Prediction-time combinations (``models/ensemble.py``): rotation averaging and seed ensembles."""
+"""Prediction-time combinations (``models/ensemble.py``): rotation averaging, seed ensembles and per-class models."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from ust_bench.data.datamodule import PointSetDataModule
 from ust_bench.datasets import DATASETS
 from ust_bench.datasets.apolloscape.synthetic import write_apolloscape
 from ust_bench.models.baselines import build_baseline
-from ust_bench.models.ensemble import RotationAveraged, SeedEnsemble, rotate_batch
+from ust_bench.models.ensemble import ByClass, RotationAveraged, SeedEnsemble, rotate_batch
 from ust_bench.models.ust import build_ust
 
 
@@ -90,3 +90,54 @@ def test_cli_eval_names_the_combination(tmp_path: Path, monkeypatch: pytest.Monk
 
     names = [r["model"] for r in read_records("apolloscape")]
     assert names[-1] == "UST (ensemble of 2)" and names[-2] == "UST"
+
+
+def test_by_class_takes_each_class_from_its_model(batch: Batch) -> None:
+    cv, linear = build_baseline("cv", 6, 6).eval(), build_baseline("linear", 6, 6).eval()
+    classes = DATASETS["apolloscape"].spec.metric_classes
+    pedestrian = torch.tensor(sorted(int(t) for t in classes["pedestrian"][0]))
+    sel = torch.isin(batch.agent_type, pedestrian)  # [B]
+    assert 0 < int(sel.sum()) < len(sel)  # both kinds in the batch
+    got = ByClass(cv, [(classes["pedestrian"][0], linear)])(batch).traj  # [B, 1, Tf, 2]
+    assert torch.equal(got[sel], linear(batch).traj[sel]) and torch.equal(got[~sel], cv(batch).traj[~sel])
+    assert not torch.allclose(linear(batch).traj[sel], cv(batch).traj[sel])
+
+
+def test_cli_class_model_scores_each_class_with_its_model(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``--class-model pedestrian=CKPT``: the pedestrians score as CKPT alone scores them, the other classes as the
+    general model; ``predict`` writes the combined submission in one command; a bad class is one line, exit 2."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from ust_bench.cli import app
+
+    monkeypatch.setenv("UST_BENCH_HOME", str(tmp_path / "home"))
+    raw = tmp_path / "raw"
+    write_apolloscape(raw, n_files=3, frames_per_file=30, seed=2)
+    ckpts = []
+    for seed, weights in ((0, "none"), (1, "wsade")):
+        run = CliRunner().invoke(app, ["train", "apolloscape", "--raw", str(raw), "--epochs", "1", "--seed", str(seed),
+                                       "--type-weights", weights, "--limit-train-batches", "2",
+                                       "--out", str(tmp_path / f"run{seed}")])  # fmt: skip
+        assert run.exit_code == 0, run.stderr
+        ckpts.append(run.stdout.strip())
+    base = ["eval", "apolloscape", "--raw", str(raw), "--json"]
+    general, ped = (json.loads(CliRunner().invoke(app, [*base, "--checkpoint", c]).stdout) for c in ckpts)
+    both = CliRunner().invoke(app, [*base, "--checkpoint", ckpts[0], "--class-model", f"pedestrian={ckpts[1]}"])
+    assert both.exit_code == 0, both.stderr
+    got = json.loads(both.stdout)
+    assert got["ade"]["pedestrian"] == pytest.approx(ped["ade"]["pedestrian"], rel=1e-6)
+    assert got["ade"]["vehicle"] == pytest.approx(general["ade"]["vehicle"], rel=1e-6)
+    assert got["ade"]["pedestrian"] != pytest.approx(general["ade"]["pedestrian"], rel=1e-6)
+    from ust_bench.bench.records import read_records
+
+    assert read_records("apolloscape")[-1]["model"] == "UST +pedestrian model"
+    test_input = next(raw.glob("*.txt"))
+    predict = ["predict", "apolloscape", "--checkpoint", ckpts[0], "--raw", str(test_input)]
+    out = CliRunner().invoke(app, [*predict, "--class-model", f"pedestrian={ckpts[1]}", "--out", str(tmp_path / "sub")])
+    assert out.exit_code == 0, out.stderr
+    assert (tmp_path / "sub" / "prediction_result.txt").stat().st_size > 0
+    bad = CliRunner().invoke(app, [*base, "--checkpoint", ckpts[0], "--class-model", f"walker={ckpts[1]}"])
+    assert bad.exit_code == 2 and "CLASS one of vehicle, pedestrian, bicycle" in bad.output
+    assert len(bad.output.strip().splitlines()) == 1

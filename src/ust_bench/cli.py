@@ -61,6 +61,14 @@ def _scorer_help(option: str, what: str) -> str:
 RawOpt = Annotated[list[Path] | None, typer.Option("--raw", help="raw directory, archive or files (repeatable)")]
 MapOpt = Annotated[Path | None, typer.Option("--map-dir", help=f"{_MAP_DATASETS}: directory of the lane-map files")]
 DataOpt = Annotated[Path | None, typer.Option("--data", help="a prepared dataset directory")]
+ValRawOpt = Annotated[
+    list[Path] | None,
+    typer.Option(
+        "--val-raw",
+        help="a separate validation source (repeatable), prepared whole as the heldout split: never trained or "
+        "validated on; --split heldout scores it",
+    ),
+]
 _FOLD_DATASETS = _who(lambda e: bool(e.spec.folds))
 FoldOpt = Annotated[
     str | None, typer.Option(help=f"{_FOLD_DATASETS}: the cross-validation fold (its test scene is held out)")
@@ -73,6 +81,14 @@ EnsembleOpt = Annotated[
     typer.Option("--ensemble", help="further checkpoints averaged with --checkpoint's prediction (repeatable)"),
 ]
 RotationsOpt = Annotated[int, typer.Option(min=1, help="test-time rotation averaging over this many angles (1: off)")]
+ClassModelOpt = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--class-model",
+        help="CLASS=CKPT: that metric class's objects are predicted by CKPT (repeatable; e.g. pedestrian=RUN, the "
+        "paper's separate pedestrian model)",
+    ),
+]
 GtOpt = Annotated[
     Path | None, typer.Option(help="score --raw (the test input) against this ground truth, official scorer")
 ]
@@ -182,6 +198,7 @@ def prepare_cmd(
     align_heading: Annotated[bool, typer.Option(help="rotate samples to the target's heading")] = False,
     map_dir: MapOpt = None,
     fold: FoldOpt = None,
+    val_raw: ValRawOpt = None,
     workers: Annotated[
         int | None,
         typer.Option(
@@ -206,6 +223,7 @@ def prepare_cmd(
             map_dir=map_dir,
             fold=fold,
             workers=workers,
+            val_raw=val_raw,
         )
         prepare_with_progress(dm, show=True)
     except USER_ERRORS as e:
@@ -265,6 +283,7 @@ def train_cmd(
     raw: RawOpt = None,
     data: DataOpt = None,
     map_dir: MapOpt = None,
+    val_raw: ValRawOpt = None,
     decoder: Annotated[DecoderName | None, _opt("decoder", "UST decoder")] = None,
     network: Annotated[NetworkName | None, _opt("network", "ust, or a trainable baseline")] = None,
     epochs: Annotated[int | None, _opt("epochs", "epochs (paper: 50)", min=1)] = None,
@@ -353,6 +372,8 @@ def train_cmd(
         return
     if (raw is None) == (data is None):
         fail("give exactly one of --raw or --data")
+    if val_raw and raw is None:
+        fail("--val-raw is prepared beside the training sources: give them with --raw")
     if all_folds:
         _train_all_folds(cfg, raw, data, out, progress)
         return
@@ -361,7 +382,7 @@ def train_cmd(
     try:
         result, cfg, _ = fit(
             cfg, raw, data, out=out, map_dir=map_dir, resume=resume, progress=progress,
-            prepare=prepare_with_progress, note=_note,
+            prepare=prepare_with_progress, note=_note, val_raw=val_raw,
         )  # fmt: skip
     except USER_ERRORS as e:
         fail(_message(e))
@@ -440,8 +461,13 @@ def eval_cmd(
     raw: RawOpt = None,
     data: DataOpt = None,
     map_dir: MapOpt = None,
+    val_raw: ValRawOpt = None,
     split: Annotated[
-        str, typer.Option(help=f"train | val | test | all; {_FOLD_DATASETS}: also a fold (its test scene) | all-folds")
+        str,
+        typer.Option(
+            help=f"train | val | test | all | heldout (the --val-raw source); {_FOLD_DATASETS}: also a fold (its "
+            "test scene) | all-folds"
+        ),
     ] = EvalConfig.split,
     fold: FoldOpt = None,
     metric: Annotated[list[MetricName] | None, typer.Option("--metric", help="metrics (repeatable)")] = None,
@@ -452,6 +478,7 @@ def eval_cmd(
     considered: ConsideredOpt = None,
     ensemble: EnsembleOpt = None,
     rotations: RotationsOpt = EvalConfig.rotations,
+    class_model: ClassModelOpt = None,
 ) -> None:
     """Evaluate a checkpoint or a baseline on a split; prints a table (or JSON) and records the result.
 
@@ -468,6 +495,10 @@ def eval_cmd(
         fail("--gt scores the test input: give it with --raw")
     spec = DATASETS[dataset.value].spec
     _check_split(spec, split)
+    if val_raw and (raw is None or gt is not None):
+        fail("--val-raw is prepared beside the training sources: give them with --raw (and no --gt)")
+    if split == "heldout" and raw is not None and not val_raw:
+        fail("--split heldout scores a separate validation source: give it with --val-raw")
     ecfg = resolve_eval(
         dataset.value,
         split=split,
@@ -477,6 +508,7 @@ def eval_cmd(
         record=record,
         rotations=rotations,
         ensemble=[str(_checkpoint_arg(p, dataset.value)) for p in ensemble or []],
+        class_models=[_class_model_arg(c, dataset.value) for c in class_model or []],
     )
     from ust_bench.bench.workflow import prepare_only
 
@@ -494,7 +526,7 @@ def eval_cmd(
         from ust_bench.bench.workflow import score
 
         sc = score(ecfg, checkpoint=ckpt, baseline=base, raw=raw, data=data, map_dir=map_dir, gt=gt,
-                   considered=considered, prepare=prep, note=_note)  # fmt: skip
+                   considered=considered, prepare=prep, note=_note, val_raw=val_raw)  # fmt: skip
     except USER_ERRORS as e:
         fail(_message(e))
     from ust_bench.bench.records import shape_metrics
@@ -512,11 +544,20 @@ def eval_cmd(
 
 def _check_split(spec: Any, split: str) -> None:
     """Refuse an unknown ``--split`` before any data is read."""
-    valid = ["train", "val", "test", "all", *spec.folds, *(["all-folds"] if spec.folds else [])]
+    valid = ["train", "val", "test", "all", "heldout", *spec.folds, *(["all-folds"] if spec.folds else [])]
     if split == "all-folds" and not spec.folds:
         fail(f"{spec.name} has no folds; --split all-folds needs a dataset with folds")
     if split not in valid:
         fail(f"unknown split {split!r} of {spec.name}; valid: {', '.join(valid)}")
+
+
+def _class_model_arg(pair: str, dataset: str) -> str:
+    """``--class-model CLASS=CKPT`` with CKPT resolved and checked (:func:`_checkpoint_arg`); the class is checked
+    against the dataset's metric classes when the combination is built."""
+    cls, sep, path = pair.partition("=")
+    if not sep:
+        fail(f"--class-model {pair!r}: give CLASS=CKPT, e.g. pedestrian=runs/ped")
+    return f"{cls}={_checkpoint_arg(Path(path), dataset)}"
 
 
 def _checkpoint_arg(path: Path, dataset: str) -> Path:
@@ -665,9 +706,10 @@ def predict_cmd(
     map_dir: MapOpt = None,
     ensemble: EnsembleOpt = None,
     rotations: RotationsOpt = EvalConfig.rotations,
+    class_model: ClassModelOpt = None,
 ) -> None:
-    """Write a leaderboard submission for the input sequences (of one model, or of an ensemble and rotation
-    average of checkpoints: one combined submission)."""
+    """Write a leaderboard submission for the input sequences (of one model, or of an ensemble, per-class models
+    and rotation average of checkpoints: one combined submission)."""
     from ust_bench.bench.runner import predict_submission, predictor_with_data
     from ust_bench.bench.workflow import combine
     from ust_bench.config import resolve_eval
@@ -685,7 +727,8 @@ def predict_cmd(
             dataset.value, checkpoint, baseline.value if baseline else None, raw, None, map_dir
         )
         extra = [str(_checkpoint_arg(p, dataset.value)) for p in ensemble or []]
-        ecfg = resolve_eval(dataset.value, rotations=rotations, ensemble=extra)
+        classes = [_class_model_arg(c, dataset.value) for c in class_model or []]
+        ecfg = resolve_eval(dataset.value, rotations=rotations, ensemble=extra, class_models=classes)
         model, _, _ = combine(model, name, info, ecfg)
         written = predict_submission(model, dm, raw[0] if len(raw) == 1 else list(raw), out_dir)
     except USER_ERRORS as e:
@@ -1124,6 +1167,8 @@ def info_cmd(
     settings = info["config"] or info["hparams"]
     for k, v in settings.items():
         t.add_row(k, "-" if v is None else str(v))
+    if info["hparams"].get("sources"):
+        t.add_row("sources", info["hparams"]["sources"])
     for k in ("data", "seed", "train_seconds", "best_val"):
         if k in info:
             t.add_row(k, str(info[k]))

@@ -42,9 +42,11 @@ def make_datamodule(
     fold: str | None = None,
     final_fit: bool = False,
     workers: int | None = None,
+    val_raw: list[Path] | None = None,
 ) -> PointSetDataModule:
     """The datamodule of a registry dataset from the CLI's options (``context_range`` in the store's unit;
-    ``workers`` converting processes, None for every core).
+    ``workers`` converting processes, None for every core; ``val_raw`` a separate validation source, the
+    ``heldout`` split).
 
     Raises:
         ValueError: an unknown dataset, ``--map-dir`` for a dataset that takes none, or a missing or unknown fold
@@ -68,6 +70,7 @@ def make_datamodule(
         fold=fold,
         final_fit=final_fit,
         workers=workers,
+        val_raw=list(val_raw) if val_raw else None,
     )
 
 
@@ -79,8 +82,10 @@ def datamodule_for(
     map_dir: Path | None = None,
     cache: Path | None = None,
     workers: int | None = None,
+    val_raw: list[Path] | None = None,
 ) -> PointSetDataModule:
-    """The training datamodule of a resolved :class:`~ust_bench.config.TrainConfig`."""
+    """The training datamodule of a resolved :class:`~ust_bench.config.TrainConfig` (``val_raw``: a separate
+    validation source, prepared as the ``heldout`` split and never trained or validated on)."""
     return make_datamodule(
         cfg.dataset,
         raw,
@@ -97,6 +102,7 @@ def datamodule_for(
         fold=cfg.fold,
         final_fit=cfg.final_fit,
         workers=workers,
+        val_raw=val_raw,
     )
 
 
@@ -112,12 +118,27 @@ def model_options(dm: PointSetDataModule, cfg: TrainConfig) -> dict[str, Any]:
         "num_modes": cfg.num_modes or spec.num_modes,
         "fold": cfg.fold or "",
         "final_fit": dm.final_fit,
+        "sources": data_sources(dm),
         "metrics": ",".join(spec.metrics),
         "primary_metric": spec.primary_metric,
         "dataset": spec.name,
         "max_epochs": cfg.epochs,
         "run_config": cfg.to_dict(),
     }
+
+
+def data_sources(dm: PointSetDataModule) -> str:
+    """Which origins a run's data came from, per split (``train=forecasting_3k+tnt_train;heldout=tnt_val``), as
+    its checkpoint records them; empty for one origin (the common case: names are then the files' own)."""
+    if dm.raw is None or not dm.origins():
+        return ""
+    origins = dm.origins()
+    parts = []
+    for split, sources in dm.splits().items():
+        labels = sorted({origins[s] for s in sources if s in origins})
+        if labels:
+            parts.append(f"{split}={'+'.join(labels)}")
+    return ";".join(parts)
 
 
 def class_weights(value: str, manifest: dict[str, Any], splits: list[str] | None = None, classes: Any = None) -> str:
@@ -467,6 +488,7 @@ def predictor_with_data(
     map_dir: Path | None = None,
     fold: str | None = None,
     reuse: PointSetDataModule | None = None,
+    val_raw: list[Path] | None = None,
 ) -> tuple[torch.nn.Module, str, dict[str, Any], PointSetDataModule]:
     """A model (checkpoint or baseline) and a datamodule windowed as the checkpoint's training data was
     (``reuse``, e.g. the training run's own, when its windowing and fold are those: nothing is discovered twice).
@@ -492,8 +514,9 @@ def predictor_with_data(
     if reuse is not None and reuse.fold == fold and reuse.params == entry.store.params(spec, *recorded_windowing(hp)):
         return model, name, info, reuse
     dm = make_datamodule(
-        dataset, raw, data, context_range=context_range, align_heading=align_heading, map_dir=map_dir, fold=fold
-    )
+        dataset, raw, data, context_range=context_range, align_heading=align_heading, map_dir=map_dir, fold=fold,
+        val_raw=val_raw,
+    )  # fmt: skip
     return model, name, info, dm
 
 

@@ -36,7 +36,7 @@ from ust_bench.bench.runner import (
     train,
 )
 from ust_bench.config import EvalConfig, TrainConfig, resolve_eval
-from ust_bench.data.datamodule import PointSetDataModule
+from ust_bench.data.datamodule import HELDOUT, PointSetDataModule
 from ust_bench.datasets import get_dataset
 from ust_bench.models.decoders import DECODERS
 
@@ -109,6 +109,7 @@ def fit(
     progress: bool = True,
     prepare: Prepare = prepare_only,
     note: Note = _silent,
+    val_raw: list[Path] | None = None,
 ) -> tuple[TrainResult, TrainConfig, PointSetDataModule]:
     """Train one run of ``cfg``.
 
@@ -121,12 +122,14 @@ def fit(
             a finished run is kept (its result returned, nothing trained), an interrupted one resumed.
         progress: draw Lightning's progress bar (stderr).
         prepare, note: callbacks (module docstring).
+        val_raw: a separate validation source (the official validation split): prepared beside the training data
+            as the ``heldout`` split, neither trained nor validated on (``score`` it for the reported rows).
 
     Returns:
         (the result, the config as trained: the decoder may have fallen back, the datamodule: prepared and set up
         unless a finished run was kept).
     """
-    dm = datamodule_for(cfg, raw, data, map_dir=map_dir)
+    dm = datamodule_for(cfg, raw, data, map_dir=map_dir, val_raw=val_raw)
     run_dir = out or default_run_dir(cfg)
     if resume is None and finished(run_dir):
         note(f"{run_dir}: finished before, kept")
@@ -172,10 +175,12 @@ class Score:
 
 def combine(model: Any, name: str, info: dict[str, Any], ecfg: EvalConfig) -> tuple[Any, str, dict[str, Any]]:
     """The predictor an evaluation asks for: ``model`` averaged with the ``ecfg.ensemble`` checkpoints (windowed
-    alike) and over ``ecfg.rotations`` rotations; its row name and description say so.
+    alike), the objects of each ``ecfg.class_models`` class predicted by that class's checkpoint, and all of it
+    averaged over ``ecfg.rotations`` rotations; its row name and description say so.
 
     Raises:
-        ValueError: an ensemble without a checkpoint, a member windowed differently, or a multimodal model.
+        ValueError: an ensemble or class model without a checkpoint, a member windowed differently, a multimodal
+            model, or an unknown class.
     """
     from ust_bench.bench.inventory import check_checkpoint
     from ust_bench.bench.runner import load_predictor
@@ -195,11 +200,39 @@ def combine(model: Any, name: str, info: dict[str, Any], ecfg: EvalConfig) -> tu
         model = SeedEnsemble(members)
         name += f" (ensemble of {len(members)})"
         info = info | {"ensemble": [info["checkpoint"], *ecfg.ensemble]}
+    if ecfg.class_models:
+        model, name, info = _by_class(model, name, info, ecfg)
     if ecfg.rotations > 1:
         model = RotationAveraged(model, ecfg.rotations)
         name += f" +rot-avg {ecfg.rotations}"
         info = info | {"rotations": ecfg.rotations}
     return model, name, info
+
+
+def _by_class(model: Any, name: str, info: dict[str, Any], ecfg: EvalConfig) -> tuple[Any, str, dict[str, Any]]:
+    """``model`` with each ``CLASS=CKPT`` of ``ecfg.class_models`` predicting that metric class's objects."""
+    from ust_bench.bench.inventory import check_checkpoint
+    from ust_bench.bench.runner import load_predictor
+    from ust_bench.models.ensemble import ByClass
+
+    spec = get_dataset(ecfg.dataset).spec
+    classes = dict(spec.metric_classes or {})
+    if "checkpoint" not in info:
+        raise ValueError("--class-model replaces part of --checkpoint's predictions: give a checkpoint")
+    members, chosen = [], {}
+    for pair in ecfg.class_models:
+        cls, sep, path = pair.partition("=")
+        if not sep or cls not in classes:
+            valid = ", ".join(classes) or "none: this dataset has no metric classes"
+            raise ValueError(f"--class-model {pair!r}: give CLASS=CKPT with CLASS one of {valid}")
+        check_checkpoint(Path(path), ecfg.dataset)
+        member, _, member_info = load_predictor(Path(path), None, spec.hist_steps, spec.fut_steps)
+        if _windowing(member_info["hparams"]) != _windowing(info["hparams"]):
+            raise ValueError(f"{path}: windowed differently from {info['checkpoint']}; class models share the data")
+        members.append((classes[cls][0], member))
+        chosen[cls] = str(path)
+    name += "".join(f" +{cls} model" for cls in chosen)
+    return ByClass(model, members), name, info | {"class_models": chosen}
 
 
 def _windowing(hp: dict[str, Any]) -> tuple[Any, ...]:
@@ -232,12 +265,14 @@ def score(
     extra: dict[str, Any] | None = None,
     submissions: Path | None = None,
     reuse: PointSetDataModule | None = None,
+    val_raw: list[Path] | None = None,
 ) -> Score:
     """Score a checkpoint or a baseline on ``ecfg.split`` of the data (windowed as the checkpoint was trained), or,
     with ``gt``, on the test input ``raw`` through the submission files and the official file scorer (split
     ``test``; the submission goes under ``submissions``, default ``results/submissions``, and is kept so that the
     row can be scored again); appends its record when ``ecfg.record``. ``extra`` adds fields to the record;
-    ``reuse`` is a datamodule to score on when it is windowed as the checkpoint needs (the training run's).
+    ``reuse`` is a datamodule to score on when it is windowed as the checkpoint needs (the training run's);
+    ``val_raw`` the separate validation source that ``--split heldout`` scores.
 
     Raises:
         ValueError: a fitted baseline asked to score a test input alone, an empty split, and the like.
@@ -247,6 +282,7 @@ def score(
     model, name, info, dm = predictor_with_data(
         dataset, checkpoint, baseline, raw, data, map_dir, fold=ecfg.fold,
         reuse=reuse if ecfg.split not in ("train", "all") else None,  # a training datamodule augments its train split
+        val_raw=val_raw,
     )  # fmt: skip
     model, name, info = combine(model, name, info, ecfg)
     submission = None
@@ -262,6 +298,8 @@ def score(
         note(f"submission written to {submission}")
         split, info, key = "test", info | {"gt": str(gt), "submission": str(submission)}, content_key(*raw, gt)
     else:
+        if ecfg.split == HELDOUT and raw is not None and not val_raw:
+            raise ValueError(f"--split {HELDOUT} scores a separate validation source: give it with --val-raw")
         if raw is not None:
             prepare(dm)
         dm.setup()
@@ -272,9 +310,12 @@ def score(
         if count == 0 and ecfg.fold is not None:
             raise ValueError(f"fold {dm.fold}: no {ecfg.split} samples (are its scene files among --raw?)")
         split, key = split_label(dm.fold if spec.folds else None, ecfg.split), str(dm.manifest.get("key", ""))
+    label, short = data_label(raw, data), short_label(raw, data)
+    if val_raw:  # the data is the training sources with a validation source apart: name both, show the one scored
+        label = f"{label}; --val-raw {data_label(val_raw, None)}"
+        short = short_label(val_raw, None) if ecfg.split == HELDOUT else short
     record = make_record(
-        dataset, name, split, data_label(raw, data), short_label(raw, data), values, count, info,
-        data_key=key, **(extra or {}),
+        dataset, name, split, label, short, values, count, info, data_key=key, **(extra or {})
     )  # fmt: skip
     if ecfg.record:
         record = append_record(record)

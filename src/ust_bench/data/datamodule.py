@@ -16,12 +16,45 @@ import lightning as L
 from torch.utils.data import DataLoader, Dataset
 
 from ust_bench import paths
-from ust_bench.data.archives import as_source
+from ust_bench.data.archives import ArchiveMember, Source, archive_suffix, as_source, sort_sources
 from ust_bench.data.centerlines import LaneParams
 from ust_bench.data.dataset import ContiguousShardSampler, EpochSampler, PointSetDataset, identity_collate
 from ust_bench.data.entry import DatasetEntry, Prepared, Progress, WindowingParams
-from ust_bench.data.shards import MANIFEST
+from ust_bench.data.shards import MANIFEST, source_identity
 from ust_bench.errors import InputError
+
+#: The split of a separate validation source (``val_raw``, the CLI's ``--val-raw``).
+HELDOUT = "heldout"
+
+
+def _origin(root: Source) -> Path:
+    """Where a ``--raw`` item comes from: its archive (a member's, or itself), a folder, or a plain file's folder."""
+    if isinstance(root, ArchiveMember):
+        return Path(root.archive)
+    root = Path(root)
+    return root if root.is_dir() or archive_suffix(root) else root.parent
+
+
+def _origin_labels(roots: list[Source]) -> dict[Path, str]:
+    """Origin -> its label: the name without an archive suffix, made unique with ``~2``, ``~3`` in order."""
+    out: dict[Path, str] = {}
+    for root in roots:
+        origin = _origin(root)
+        if origin in out:
+            continue
+        suffix = archive_suffix(origin)
+        base = origin.name[: -len(suffix)] if suffix else origin.name
+        label, n = base, 1
+        while label in out.values():
+            n += 1
+            label = f"{base}~{n}"
+        out[origin] = label
+    return out
+
+
+def _one(root: Source) -> Any:
+    """A ``--raw`` item as a reader's ``discover`` takes it alone (a member inside a list)."""
+    return [root] if isinstance(root, ArchiveMember) else root
 
 
 class PointSetDataModule(L.LightningDataModule):
@@ -53,6 +86,15 @@ class PointSetDataModule(L.LightningDataModule):
             empty. The prepared data is the same.
         workers: processes that convert raw sources on ``prepare_data`` (None: every core, ``os.cpu_count()``;
             1: this process only). The prepared data does not depend on it.
+        val_raw: a separate validation source (a directory, an archive, files, or a list of them), prepared whole
+            as the ``heldout`` split: the official validation split of a dataset whose test futures are withheld
+            (Argoverse's ``val`` archive), scored for the reported rows only. ``train`` and ``val`` are still
+            the dataset's split of ``raw``, so epochs and checkpoints are chosen without it.
+
+    Sources from more than one origin (two archives or folders in ``raw``, or any ``val_raw``) keep their ids apart:
+    each recording is named ``<origin>/<name>``, the origin being the archive's name without its suffix or the
+    folder's name, so Argoverse's ``1006.csv`` of the train split and of the validation split are two recordings
+    (and two noise keys, two submission entries). The origins are part of the cache key.
     """
 
     def __init__(
@@ -74,6 +116,7 @@ class PointSetDataModule(L.LightningDataModule):
         fold: str | None = None,
         final_fit: bool = False,
         workers: int | None = None,
+        val_raw: Path | str | list[Path] | None = None,
     ) -> None:
         super().__init__()
         if entry.spec.folds and fold not in entry.spec.folds:
@@ -84,6 +127,8 @@ class PointSetDataModule(L.LightningDataModule):
             raise ValueError(f"{entry.name} has no folds; got fold {fold!r}")
         if raw is None and data_dir is None:
             raise ValueError("give raw files (raw=...) or a prepared directory (data_dir=...)")
+        if val_raw is not None and raw is None:
+            raise ValueError("a separate validation source (val_raw) needs the training sources (raw) beside it")
         if not 0.0 <= augment_drop <= 1.0:
             raise ValueError(f"augment_drop must lie in [0, 1], got {augment_drop}")
         if map_dir is not None and (entry.maps is None or not entry.maps.needs_dir):
@@ -105,6 +150,8 @@ class PointSetDataModule(L.LightningDataModule):
         self.fold = fold
         self.final_fit = final_fit
         self.workers = workers
+        self.val_raw = [as_source(p) for p in (val_raw if isinstance(val_raw, list) else [val_raw])] if val_raw else []
+        self._origins: dict[Source, str] | None = None
         self._datasets: dict[str, Dataset] = {}
         self._splits: dict[str, list[Path]] | None = None
         self._prepared: Path | None = None
@@ -113,12 +160,42 @@ class PointSetDataModule(L.LightningDataModule):
 
     # --- conversion -------------------------------------------------------------------------------------
     def splits(self) -> dict[str, list[Path]]:
-        """Split name -> raw sources; discovered (and stat-ed) once per datamodule."""
+        """Split name -> raw sources; discovered (and stat-ed) once per datamodule: the reader's split of ``raw``,
+        and ``heldout`` (the whole of ``val_raw``) when given.
+
+        Raises:
+            ValueError: a source in both ``raw`` and ``val_raw``.
+        """
         if self._splits is None:
             if self.raw is None:
                 raise ValueError("no raw files: this datamodule was built from a prepared directory")
-            self._splits = self.entry.reader.splits(self.entry.reader.discover(self.raw), self.fold)
+            roots = self.raw if isinstance(self.raw, list) else [self.raw]
+            if len({_origin(r) for r in roots}) == 1 and not self.val_raw:
+                self._splits = self.entry.reader.splits(self.entry.reader.discover(self.raw), self.fold)
+                return self._splits
+            labels = _origin_labels([*roots, *self.val_raw])
+            found = [(r, self.entry.reader.discover(_one(r))) for r in [*roots, *self.val_raw]]
+            origins: dict[Source, str] = {}
+            for root, sources in found:
+                for src in sources:
+                    origins.setdefault(src, labels[_origin(root)])
+            train = sort_sources({s for _, sources in found[: len(roots)] for s in sources})
+            self._splits = self.entry.reader.splits(train, self.fold)
+            if self.val_raw:
+                held = sort_sources({s for _, sources in found[len(roots) :] for s in sources})
+                both = set(held) & set(train)
+                if both:
+                    raise ValueError(
+                        f"{sort_sources(both)[0]} is in --raw and in --val-raw: keep the validation source apart"
+                    )
+                self._splits[HELDOUT] = held
+            self._origins = origins
         return self._splits
+
+    def origins(self) -> dict[Source, str] | None:
+        """Source -> its origin label, when sources come from several origins (their recordings are qualified)."""
+        self.splits()
+        return self._origins
 
     def has_maps(self) -> bool:
         """Whether lane tables are built: the dataset has maps and, where they come from ``--map-dir``, one is given."""
@@ -129,13 +206,21 @@ class PointSetDataModule(L.LightningDataModule):
         """Further conversion parameters (part of the cache key): the fold, the map source and lane parameters,
         and whether the training split targets every fully observed track."""
         fold = {} if self.fold is None else {"fold": self.fold}
+        if self.raw is not None and self.origins():
+            fold["origins"] = sorted(set(self.origins().values()))
         if self.train_full_tracks:
             fold["train_full_tracks"] = True
         if self.entry.maps is None:
             return fold
         if not self.has_maps():
             return fold | {"maps": None}
-        maps = str(self.map_dir) if self.map_dir else "beside-scenarios"
+        maps: Any = "beside-scenarios"
+        if self.map_dir is not None:  # the map files themselves (path, size, mtime): an edited map is a new cache
+            maps = (
+                source_identity(sorted(p for p in self.map_dir.iterdir() if p.is_file()))
+                if self.map_dir.is_dir()
+                else str(self.map_dir)
+            )
         return fold | {"maps": maps, "lanes": asdict(self.lane_params)}
 
     def lanes_hook(self) -> Any:
@@ -175,6 +260,7 @@ class PointSetDataModule(L.LightningDataModule):
             extra=self.extra(),
             lanes=self.lanes_hook(),
             workers=self.workers,
+            **({"origins": self.origins()} if splits is None and self.origins() else {}),
             **({"train_full_tracks": True} if self.train_full_tracks else {}),
         )
 

@@ -148,9 +148,11 @@ class PreparedStore(ABC):
         extra: dict[str, Any] | None = None,
         lanes: Callable[..., Any] | None = None,
         workers: int | None = None,
+        origins: Mapping[Any, str] | None = None,
     ) -> Prepared:
         """Convert (or find cached) the sources on ``workers`` processes (None: every core; 1: this process only);
-        returns (directory, manifest, reused). The output does not depend on ``workers``."""
+        returns (directory, manifest, reused). The output does not depend on ``workers``. ``origins`` (source ->
+        label, sources of several origins) names each recording ``<label>/<name>``; its labels are in ``extra``."""
 
     @abstractmethod
     def open(

@@ -26,7 +26,7 @@ import os
 import re
 import shutil
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Final
@@ -343,6 +343,7 @@ def prepare(
     workers: int | None = None,
     train_full_tracks: bool = False,
     read_many: ReadMany | None = None,
+    origins: Mapping[Source, str] | None = None,
 ) -> tuple[Path, dict[str, Any], bool]:
     """Convert raw sources into shards, once, on every core.
 
@@ -393,7 +394,7 @@ def prepare(
         converted = ordered_map(_convert_chunk, chunks(items, chunk), workers=n_workers, context=work)
         results = (c for per_chunk in converted for c in per_chunk)
         with contextlib.closing(converted), contextlib.closing(fetched):
-            sources, skipped = _write_results(tasks, results, writers, identities, progress)
+            sources, skipped = _write_results(tasks, results, writers, identities, progress, origins)
         split_stats = {}
         for split, writer in writers.items():
             writer.flush()
@@ -415,9 +416,10 @@ def _write_results(
     writers: dict[str, _SplitWriter],
     identities: dict[Source, dict[str, Any]],
     progress: Callable[[Source], None] | None,
+    origins: Mapping[Source, str] | None = None,
 ) -> tuple[list[dict[str, Any]], dict[str, int]]:
-    """Write each source's converted samples to its split, in task order; returns the manifest's per-source
-    entries and the skip counts."""
+    """Write each source's converted samples to its split, in task order, their recordings named
+    ``<origin>/<name>`` where ``origins`` gives one; returns the manifest's per-source entries and the skip counts."""
     sources: list[dict[str, Any]] = []
     skipped: dict[str, int] = {}
     for (src, split), res in zip(tasks, results, strict=True):
@@ -427,7 +429,10 @@ def _write_results(
             sources.append(ident | {"split": split, "skipped": res.skipped})
         else:
             writer = writers[split]
+            origin = origins.get(src) if origins else None
             for arrays, lane_rows in res.parts:
+                if origin is not None:
+                    arrays.recording = [f"{origin}/{r}" for r in arrays.recording]
                 writer.add(arrays, _rebase(lane_rows, writer.written + len(writer.pending)))
             counts = ("recordings", "rows", "frames", "agents", "samples")
             sources.append(ident | {"split": split} | {k: getattr(res, k) for k in counts})

@@ -59,6 +59,7 @@ class PointSetStore(PreparedStore):
         lanes: Any = None,
         workers: int | None = None,
         train_full_tracks: bool = False,
+        origins: Any = None,
     ) -> Prepared:
         from ust_bench.data.shards import prepare
 
@@ -77,6 +78,7 @@ class PointSetStore(PreparedStore):
             workers=workers,
             train_full_tracks=train_full_tracks,
             read_many=reader.read_many,
+            origins=origins,
         )
 
     def open(

@@ -4,6 +4,9 @@
   (``--augment-rotation``), so the same scene rotated by ``2 pi j / R`` is as valid an input as the original; the
   prediction of each rotated copy is rotated back and the R predictions are averaged.
 - :class:`SeedEnsemble`: the mean trajectory of several checkpoints (e.g. the seeds trained anyway).
+- :class:`ByClass`: each object's prediction from the model of its class (the paper's "we separate the model for
+  pedestrians by increasing the pedestrians' weight in the loss function": a pedestrian-weighted model predicts
+  the pedestrians, the general model everything else).
 
 Both average positions, which is the L2-optimal combination of single-mode (K = 1) predictions; averaging the modes
 of different stochastic or multimodal predictors would mix unrelated hypotheses, so both refuse K > 1.
@@ -91,3 +94,36 @@ class SeedEnsemble(nn.Module):
     def forward(self, batch: Batch) -> Prediction:
         trajs = [_single_mode(m(batch), "a seed ensemble") for m in self.members]  # each [B, 1, Tf, 2]
         return Prediction(traj=torch.stack(trajs).mean(dim=0))  # [B, 1, Tf, 2]
+
+
+class ByClass(nn.Module):
+    """Each sample's prediction from the model of its agent type: ``members`` are (agent types, model) pairs whose
+    samples they predict; every other sample keeps ``base``'s prediction. All predict the same K.
+
+    Args:
+        base: the general Batch -> Prediction module.
+        members: (agent type codes, model) pairs, e.g. ``([AgentType.PEDESTRIAN], pedestrian_model)``.
+    """
+
+    def __init__(self, base: nn.Module, members: Sequence[tuple[Sequence[int], nn.Module]]) -> None:
+        super().__init__()
+        self.base = base
+        self.types = [torch.tensor(sorted(int(t) for t in types)) for types, _ in members]
+        self.members = nn.ModuleList(m for _, m in members)
+
+    def forward(self, batch: Batch) -> Prediction:
+        pred = self.base(batch)
+        traj, prob = pred.traj.clone(), None if pred.prob is None else pred.prob.clone()  # [B, K, Tf, 2], [B, K]
+        for types, member in zip(self.types, self.members, strict=True):
+            sel = torch.isin(batch.agent_type, types)  # [B]
+            if not sel.any():
+                continue
+            other = member(batch)
+            if other.traj.shape != traj.shape:
+                raise ValueError(
+                    f"a class model predicts {tuple(other.traj.shape[1:])}, the base {tuple(traj.shape[1:])}"
+                )
+            traj[sel] = other.traj[sel]
+            if prob is not None and other.prob is not None:
+                prob[sel] = other.prob[sel]
+        return Prediction(traj=traj, prob=prob)

@@ -87,6 +87,9 @@ class Forecaster(L.LightningModule):
         train_full_tracks: whether the training split also targeted every fully observed track, recorded likewise.
         final_fit: whether it was trained on the training and validation files together (``--final-fit``: the
             last epoch is kept, nothing was selected on validation), recorded likewise.
+        sources: the origins of the training data per split (``train=forecasting_3k+tnt_train;heldout=tnt_val``),
+            recorded where the data pooled several archives or folders, or held a separate validation source
+            (``--val-raw``); empty for one origin.
         run_config: the whole resolved :class:`~ust_bench.config.TrainConfig` of the run (a dict), kept in the
             checkpoint for ``info``, ``eval`` and ``export``; the model reads nothing from it.
 
@@ -128,6 +131,7 @@ class Forecaster(L.LightningModule):
         augment_drop: float = _D.augment_drop,
         train_full_tracks: bool = _D.train_full_tracks,
         final_fit: bool = _D.final_fit,
+        sources: str = "",
         run_config: dict[str, Any] | None = None,
     ) -> None:
         super().__init__()

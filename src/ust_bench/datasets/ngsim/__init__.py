@@ -73,8 +73,12 @@ class HighwayStore(PreparedStore):
         extra: dict[str, Any] | None = None,
         lanes: Any = None,
         workers: int | None = None,
+        origins: Any = None,
     ) -> tuple[Path, dict[str, Any], bool]:
         from ust_bench.datasets.ngsim.store import prepare_highway
+
+        if origins or "heldout" in splits:
+            raise ValueError("ngsim splits its recordings by time, not by file: give one --raw origin, no --val-raw")
 
         return prepare_highway(self._files(splits), cache_root, params, spec=spec, progress=progress, workers=workers)
 
