@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import struct
 from pathlib import Path
 from typing import Any
 
@@ -475,6 +476,12 @@ def test_argoverse_centerline_train_predict_score_and_plot(tmp_path: Path) -> No
     ok(invoke("plot", "scene", "argoverse", "--checkpoint", ckpt, "--raw", csv_dir, "--map-dir", map_dir,
               "--sequence", "2", "--out", png))  # fmt: skip
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+    grid = tmp_path / "grid.png"  # two models side by side, a named sequence and the input's sharpest turn
+    res = ok(invoke("plot", "scene", "argoverse", "--checkpoint", ckpt, "--checkpoint", ckpt, "--raw", csv_dir,
+                    "--map-dir", map_dir, "--sequence", "2", "--turning", "1", "--out", grid))  # fmt: skip
+    width, height = struct.unpack(">II", grid.read_bytes()[16:24])
+    assert width > 1.8 * height / 2 and height > 1000  # 2 columns x 2 rows of square panels
+    assert "sequences: 2, " in res.output
 
 
 def test_ngsim_predict_refused_and_plot_picks_a_vehicle(data: dict[str, Path], tmp_path: Path) -> None:

@@ -112,3 +112,23 @@ def test_context_points_are_drawn(tmp_path: Path) -> None:
     assert _colour_pixels(shown, grey, tol=0.04) > _colour_pixels(bare, grey, tol=0.04) + 200
     with pytest.raises(ValueError, match="context must be"):
         plot_scene(tmp_path / "bad.png", context=np.zeros((3, 3)), **scene)
+
+
+def test_turning_sequences_ranks_by_the_turn_and_skips_parked_and_partial_targets() -> None:
+    import pyarrow as pa
+
+    from ust_bench.bench.plots import turning_sequences
+
+    hist = np.stack([np.linspace(-19.0, 0.0, 20), np.zeros(20)], axis=1)[None].repeat(4, 0)  # [4, 20, 2] east, 1 m/step
+    t = np.arange(1, 31, dtype=np.float64)
+    fut = np.stack([np.stack([t, np.zeros(30)], 1)] * 4)  # [4, 30, 2] straight on
+    phi = np.clip(t / 15.0, 0, np.pi / 2)
+    fut[1] = 15.0 * np.stack([np.sin(phi), 1.0 - np.cos(phi)], 1)  # a 90 degree left turn
+    fut[2] = 30.0 * np.stack([np.sin(phi / 2), 1.0 - np.cos(phi / 2)], 1)  # a gentler one, 45 degrees
+    fut_mask = np.ones((4, 30), bool)
+    fut[3], fut_mask[3, -1] = fut[1], False  # turns too, but its future is not whole
+    meta = pa.table({"recording": ["straight", "sharp", "gentle", "partial"]})
+    assert turning_sequences(meta, hist, fut, fut_mask, 2) == ["sharp", "gentle"]
+    parked = fut.copy()
+    parked[1] *= 0.01  # the sharp turn, within 10 m: not moving enough to show a turn
+    assert turning_sequences(meta, hist, parked, fut_mask, 1) == ["gentle"]

@@ -798,30 +798,58 @@ app.add_typer(plot_app, name="plot")
 @plot_app.command("scene")
 def plot_cmd(
     dataset: Annotated[DatasetName, typer.Argument()],
-    checkpoint: Annotated[Path, typer.Option(help="a trained checkpoint")],
+    checkpoint: Annotated[
+        list[Path], typer.Option(help="a trained checkpoint (repeat to draw several models side by side)")
+    ],
     raw: RawOpt = None,
-    sequence: Annotated[str, typer.Option(help="sequence id (CSV stem / recording name)")] = "",
+    sequence: Annotated[
+        list[str] | None, typer.Option(help="sequence id (CSV stem / recording name); repeat for several rows")
+    ] = None,
+    turning: Annotated[
+        int, typer.Option(min=0, help="also draw the N sequences of the input whose target turns most")
+    ] = 0,
     track: Annotated[int | None, typer.Option(help="target track id (default: the sequence's first sample)")] = None,
     frame: Annotated[int | None, typer.Option(help="last observed frame of the target (default: the first)")] = None,
     out_file: Annotated[Path, typer.Option("--out", help="PNG to write")] = Path("fig.png"),
     map_dir: MapOpt = None,
 ) -> None:
-    """Draw one scene: history, ground truth, the K predicted futures and the candidate centerlines (Fig. 4)."""
-    from ust_bench.bench.plots import plot_sample, select_sample
+    """Draw scenes: history, ground truth, the K predicted futures and the candidate centerlines (Fig. 4); one row
+    per sequence, one column per checkpoint."""
+    from ust_bench.bench.plots import plot_grid, select_sample, turning_sequences
     from ust_bench.bench.runner import predictor_with_data
 
     if not raw:
         fail("--raw is required")
+    if not sequence and not turning:
+        fail("give --sequence ID or --turning N")
     try:
-        checkpoint = _checkpoint_arg(checkpoint, dataset.value)
-        model, name, _, dm = predictor_with_data(dataset.value, checkpoint, None, raw, None, map_dir)
-        ds = dm.prediction_dataset(raw[0] if len(raw) == 1 else list(raw))
-        batch = ds.__getitems__([select_sample(ds.meta, sequence, track, frame)])
-        k = model.num_modes if hasattr(model, "num_modes") else 1
-        path = plot_sample(model, batch, out_file, title=f"{name} on {dataset.value} sequence {sequence} (K = {k})")
+        columns = []
+        for ckpt in checkpoint:
+            path = _checkpoint_arg(ckpt, dataset.value)
+            model, name, _, dm = predictor_with_data(dataset.value, path, None, raw, None, map_dir)
+            columns.append((model, name, dm.prediction_dataset(raw[0] if len(raw) == 1 else list(raw))))
+        ds = columns[0][2]
+        names = list(sequence or [])
+        if turning:
+            if not hasattr(ds, "data"):
+                raise ValueError(
+                    f"--turning reads the futures of point-set data; {dataset.value} cuts its samples per batch"
+                )
+            found = turning_sequences(ds.meta, ds.data.hist, ds.data.fut, ds.data.fut_mask, turning + len(names))
+            names += [n for n in found if n not in names][:turning]
+        panels = []
+        for seq in names:
+            row = []
+            for model, name, data in columns:
+                batch = data.__getitems__([select_sample(data.meta, seq, track, frame)])
+                k = model.num_modes if hasattr(model, "num_modes") else 1
+                row.append((model, batch, f"{name}, {seq} (K = {k})"))
+            panels.append(row)
+        out = plot_grid(out_file, panels)
     except USER_ERRORS as e:
         fail(_message(e))
-    stdout.print(str(path))
+    console.print(f"sequences: {', '.join(names)}")
+    stdout.print(str(out))
 
 
 @plot_app.command("refinement")

@@ -24,7 +24,7 @@ from matplotlib.lines import Line2D
 
 from ust_bench.atomic import atomic_open
 
-__all__ = ["plot_scene"]
+__all__ = ["plot_grid", "plot_sample", "plot_scene", "turning_sequences"]
 
 _HISTORY: Final[str] = "#1f4e9c"
 _TRUTH: Final[str] = "#d62728"
@@ -94,15 +94,21 @@ def plot_scene(
     scene = _checked_scene(history, future, predictions, probs, lanes, neighbours, context)
     fig = Figure(figsize=(6.4, 6.4), dpi=dpi)
     FigureCanvasAgg(fig)
-    ax = fig.add_subplot(1, 1, 1)
+    _draw(fig.add_subplot(1, 1, 1), scene, title, labelled=probs is not None)
+    return _save(fig, out, dpi)
+
+
+def _draw(ax: Axes, scene: _Scene, title: str, *, labelled: bool) -> None:
     _frame_axes(ax, scene)
     _draw_lanes(ax, scene.lanes)
     _draw_others(ax, scene.neighbours, scene.context)
-    _draw_predictions(ax, scene.preds, scene.p, labelled=probs is not None)
+    _draw_predictions(ax, scene.preds, scene.p, labelled=labelled)
     _draw_target(ax, scene.hist, scene.fut)
     _finish_axes(ax, scene, title)
-    fig.tight_layout()
 
+
+def _save(fig: Figure, out: Path, dpi: int) -> Path:
+    fig.tight_layout()
     with atomic_open(out, "wb") as fh:
         fig.savefig(fh, format="png", dpi=dpi)
     return out
@@ -284,6 +290,35 @@ def plot_sample(model: Any, batch: Any, out: Path, *, title: str = "", context: 
     Returns:
         The written path.
     """
+    return plot_scene(out, **sample_scene(model, batch, context=context), title=title)
+
+
+def plot_grid(
+    out: Path, panels: Sequence[Sequence[tuple[Any, Any, str]]], *, context: bool = True, dpi: int = 110
+) -> Path:
+    """Several scenes side by side: ``panels`` are rows of (model, batch, title), each drawn as :func:`plot_sample`
+    draws it (e.g. one row per sequence, one column per model: the centerline decoder beside the map-free one).
+
+    Raises:
+        ValueError: no panel, or rows of different lengths.
+    """
+    rows = len(panels)
+    cols = len(panels[0]) if rows else 0
+    if not rows or not cols or any(len(r) != cols for r in panels):
+        raise ValueError("plot_grid needs rows of (model, batch, title), all of one length")
+    fig = Figure(figsize=(5.2 * cols, 5.2 * rows), dpi=dpi)
+    FigureCanvasAgg(fig)
+    for i, row in enumerate(panels):
+        for j, (model, batch, title) in enumerate(row):
+            kw = sample_scene(model, batch, context=context)
+            scene = _checked_scene(kw["history"], kw["future"], kw["predictions"], kw["probs"], kw["lanes"], None,
+                                   kw["context"])  # fmt: skip
+            _draw(fig.add_subplot(rows, cols, i * cols + j + 1), scene, title, labelled=kw["probs"] is not None)
+    return _save(fig, Path(out), dpi)
+
+
+def sample_scene(model: Any, batch: Any, *, context: bool = True) -> dict[str, Any]:
+    """:func:`plot_scene`'s arrays of the first sample of ``batch`` and ``model``'s prediction, in world metres."""
     import torch
 
     from ust_bench.data.schema import F_IS_TARGET, F_X, F_Y
@@ -306,16 +341,36 @@ def plot_sample(model: Any, batch: Any, out: Path, *, title: str = "", context: 
         first = batch.point_sample == 0  # [P] points of sample 0
         other = first & (batch.points[:, F_IS_TARGET] != 1)  # [P]
         ctx = world(batch.points[other][None, :, [F_X, F_Y]])[0].numpy()  # [N, 2] the encoder's context points
-    return plot_scene(
-        out,
-        history=hist,
-        future=fut,
-        predictions=world(pred.traj)[0].numpy(),  # [K, Tf, 2]
-        probs=None if pred.prob is None else pred.prob[0].numpy(),
-        lanes=lanes,
-        context=ctx,
-        title=title,
+    return {
+        "history": hist,
+        "future": fut,
+        "predictions": world(pred.traj)[0].numpy(),  # [K, Tf, 2]
+        "probs": None if pred.prob is None else pred.prob[0].numpy(),
+        "lanes": lanes,
+        "context": ctx,
+    }
+
+
+def turning_sequences(meta: Any, hist: np.ndarray, fut: np.ndarray, fut_mask: np.ndarray, n: int) -> list[str]:
+    """The ``n`` recordings whose target turns most: the angle between the last observed second's heading and the
+    last predicted second's, among targets with a whole future that move at least 10 m in it (largest first).
+
+    Args:
+        meta: the per-sample table (``recording`` column).
+        hist: [N, Th, 2] histories (target frame, m); fut: [N, Tf, 2] futures; fut_mask: [N, Tf].
+        n: how many.
+    """
+    steps = 10  # 1 s at 10 Hz
+    before = hist[:, -1] - hist[:, -1 - min(steps, hist.shape[1] - 1)]  # [N, 2]
+    after = fut[:, -1] - fut[:, -1 - min(steps, fut.shape[1] - 1)]  # [N, 2]
+    angle = np.abs(
+        np.angle(np.exp(1j * (np.arctan2(after[:, 1], after[:, 0]) - np.arctan2(before[:, 1], before[:, 0]))))
     )
+    moving = np.hypot(*(fut[:, -1] - hist[:, -1]).T) >= 10.0  # [N]
+    ok = fut_mask.all(axis=1) & moving & (np.hypot(*before.T) > 1.0)
+    order = [int(i) for i in np.argsort(-np.where(ok, angle, -1.0), kind="stable") if ok[i]]
+    names = meta.column("recording").to_pylist()
+    return [names[i] for i in order[:n]]
 
 
 def select_sample(meta: Any, sequence: str, track: int | None = None, frame: int | None = None) -> int:
