@@ -133,6 +133,11 @@ def test_cli_class_model_scores_each_class_with_its_model(tmp_path: Path, monkey
     from ust_bench.bench.records import read_records
 
     assert read_records("apolloscape")[-1]["model"] == "UST +pedestrian model"
+    twice = CliRunner().invoke(
+        app, [*base, "--checkpoint", ckpts[0], "--class-model", f"pedestrian={ckpts[1]},{ckpts[1]}"]
+    )
+    assert json.loads(twice.stdout)["ade"]["pedestrian"] == pytest.approx(ped["ade"]["pedestrian"], rel=1e-6)
+    assert read_records("apolloscape")[-1]["model"] == "UST +pedestrian model (ensemble of 2)"
     test_input = next(raw.glob("*.txt"))
     predict = ["predict", "apolloscape", "--checkpoint", ckpts[0], "--raw", str(test_input)]
     out = CliRunner().invoke(app, [*predict, "--class-model", f"pedestrian={ckpts[1]}", "--out", str(tmp_path / "sub")])

@@ -85,8 +85,8 @@ ClassModelOpt = Annotated[
     list[str] | None,
     typer.Option(
         "--class-model",
-        help="CLASS=CKPT: that metric class's objects are predicted by CKPT (repeatable; e.g. pedestrian=RUN, the "
-        "paper's separate pedestrian model)",
+        help="CLASS=CKPT[,CKPT...]: that metric class's objects are predicted by CKPT (several: their seed "
+        "ensemble); repeatable; e.g. pedestrian=RUN, the paper's separate pedestrian model",
     ),
 ]
 GtOpt = Annotated[
@@ -554,10 +554,10 @@ def _check_split(spec: Any, split: str) -> None:
 def _class_model_arg(pair: str, dataset: str) -> str:
     """``--class-model CLASS=CKPT`` with CKPT resolved and checked (:func:`_checkpoint_arg`); the class is checked
     against the dataset's metric classes when the combination is built."""
-    cls, sep, path = pair.partition("=")
-    if not sep:
+    cls, sep, paths = pair.partition("=")
+    if not sep or not paths:
         fail(f"--class-model {pair!r}: give CLASS=CKPT, e.g. pedestrian=runs/ped")
-    return f"{cls}={_checkpoint_arg(Path(path), dataset)}"
+    return f"{cls}=" + ",".join(str(_checkpoint_arg(Path(p), dataset)) for p in paths.split(","))
 
 
 def _checkpoint_arg(path: Path, dataset: str) -> Path:

@@ -157,8 +157,9 @@ class EvalConfig:
     rotations: int = 1
     #: Further checkpoints whose predictions are averaged with the main one's (a seed ensemble; beyond the paper).
     ensemble: tuple[str, ...] = ()
-    #: ``CLASS=CKPT`` pairs: that metric class's objects (ApolloScape: vehicle, pedestrian, bicycle) take their
-    #: prediction from CKPT instead (the paper's separate pedestrian model: ``pedestrian=<pedestrian-weighted run>``).
+    #: ``CLASS=CKPT[,CKPT...]`` pairs: that metric class's objects (ApolloScape: vehicle, pedestrian, bicycle) take
+    #: their prediction from CKPT instead, or from the seed ensemble of several (the paper's separate pedestrian
+    #: model: ``pedestrian=<pedestrian-weighted run>``).
     class_models: tuple[str, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:

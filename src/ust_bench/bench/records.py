@@ -75,7 +75,9 @@ def short_label(raw: list[Path] | Path | None, data: Path | None) -> str:
         raw = [raw]
     if raw:
         p = raw[0]
-        return (p.parent.name + "/" + p.name) if len(raw) == 1 else f"{len(raw)} files"
+        if len(raw) == 1:
+            return p.parent.name + "/" + p.name
+        return " + ".join(Path(q).name for q in raw) if len(raw) <= 3 else f"{len(raw)} files"
     return data.name if data else "?"
 
 

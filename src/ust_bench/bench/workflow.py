@@ -213,7 +213,7 @@ def _by_class(model: Any, name: str, info: dict[str, Any], ecfg: EvalConfig) -> 
     """``model`` with each ``CLASS=CKPT`` of ``ecfg.class_models`` predicting that metric class's objects."""
     from ust_bench.bench.inventory import check_checkpoint
     from ust_bench.bench.runner import load_predictor
-    from ust_bench.models.ensemble import ByClass
+    from ust_bench.models.ensemble import ByClass, SeedEnsemble
 
     spec = get_dataset(ecfg.dataset).spec
     classes = dict(spec.metric_classes or {})
@@ -221,17 +221,20 @@ def _by_class(model: Any, name: str, info: dict[str, Any], ecfg: EvalConfig) -> 
         raise ValueError("--class-model replaces part of --checkpoint's predictions: give a checkpoint")
     members, chosen = [], {}
     for pair in ecfg.class_models:
-        cls, sep, path = pair.partition("=")
+        cls, sep, paths = pair.partition("=")
         if not sep or cls not in classes:
             valid = ", ".join(classes) or "none: this dataset has no metric classes"
             raise ValueError(f"--class-model {pair!r}: give CLASS=CKPT with CLASS one of {valid}")
-        check_checkpoint(Path(path), ecfg.dataset)
-        member, _, member_info = load_predictor(Path(path), None, spec.hist_steps, spec.fut_steps)
-        if _windowing(member_info["hparams"]) != _windowing(info["hparams"]):
-            raise ValueError(f"{path}: windowed differently from {info['checkpoint']}; class models share the data")
-        members.append((classes[cls][0], member))
-        chosen[cls] = str(path)
-    name += "".join(f" +{cls} model" for cls in chosen)
+        nets = []
+        for path in paths.split(","):
+            check_checkpoint(Path(path), ecfg.dataset)
+            net, _, net_info = load_predictor(Path(path), None, spec.hist_steps, spec.fut_steps)
+            if _windowing(net_info["hparams"]) != _windowing(info["hparams"]):
+                raise ValueError(f"{path}: windowed differently from {info['checkpoint']}; class models share the data")
+            nets.append(net)
+        members.append((classes[cls][0], nets[0] if len(nets) == 1 else SeedEnsemble(nets)))
+        chosen[cls] = paths.split(",")
+    name += "".join(f" +{cls} model" + (f" (ensemble of {len(p)})" if len(p) > 1 else "") for cls, p in chosen.items())
     return ByClass(model, members), name, info | {"class_models": chosen}
 
 
