@@ -45,6 +45,7 @@ CONFIGS = [
     {"iterations": 3, "n_layers": 3, "width": 48},
     {"features": "xy"},
     {"features": "xy,t,id", "id_weight": 5.0},
+    {"target_branch": True, "context_gate": True},
 ]
 
 
@@ -245,6 +246,28 @@ def test_context_dropout_only_in_training() -> None:
     assert (~kept & (ref != 0)).any()
     enc.eval(), twin.eval()
     torch.testing.assert_close(enc(batch), twin(batch))
+
+
+def test_the_context_gate_starts_as_the_target_branch_alone_and_learns() -> None:
+    """A gated encoder's scene context is 0 at initialisation, so its output does not depend on the neighbours;
+    the gate gets a gradient, and once it moves the neighbours count. An ungated encoder has no gate parameter."""
+    torch.manual_seed(0)
+    enc = USTEncoder(target_branch=True, context_gate=True)
+    batch = make_batch([6, 9, 4], seed=3)
+    own = batch.points[:, F_IS_TARGET] > 0.5  # [P]
+    alone = with_points(batch, batch.points[own], batch.point_sample[own])
+    enc.eval()
+    torch.testing.assert_close(enc(batch), enc(alone))  # the neighbours are gated out
+    enc.train()
+    enc(batch).sum().backward()
+    assert enc.gate is not None and enc.gate.grad is not None and float(enc.gate.grad.abs()) > 0
+    with torch.no_grad():
+        enc.gate.fill_(0.5)
+    enc.eval()
+    assert not torch.allclose(enc(batch), enc(alone))
+    assert "gate" not in dict(USTEncoder(target_branch=True).named_parameters())
+    with pytest.raises(ValueError, match="needs target_branch"):
+        USTEncoder(context_gate=True)
 
 
 def test_inference_fast_paths_are_bit_identical() -> None:

@@ -305,6 +305,9 @@ def train_cmd(
     augment_rotation: Annotated[bool | None, _opt("augment_rotation", "random-rotation augmentation")] = None,
     target_branch: Annotated[bool | None, _opt("target_branch", "pool the target's own points separately too")] = None,
     context_dropout: Annotated[float | None, _opt("context_dropout", "dropout on the pooled context")] = None,
+    context_gate: Annotated[
+        bool | None, _opt("context_gate", "scale the scene context by a learned gate that starts at 0")
+    ] = None,
     dec_output: Annotated[
         DecOutput | None, _opt("dec_output", "decoder output: displacement | residual | position")
     ] = None,
@@ -354,7 +357,8 @@ def train_cmd(
         "decoder": decoder, "network": network, "epochs": epochs, "batch_size": batch_size, "lr": lr, "seed": seed,
         "devices": devices, "num_nodes": num_nodes, "strategy": strategy, "context_range": context_range,
         "align_heading": align_heading, "augment_rotation": augment_rotation, "target_branch": target_branch,
-        "context_dropout": context_dropout, "dec_output": dec_output, "type_weights": type_weights,
+        "context_dropout": context_dropout, "context_gate": context_gate, "dec_output": dec_output,
+        "type_weights": type_weights,
         "schedule": schedule, "limit_train_batches": limit_train_batches, "num_modes": num_modes,
         "features": features, "iterations": iterations, "dec_state": dec_state, "augment_drop": augment_drop,
         "train_full_tracks": train_full_tracks, "final_fit": final_fit,

@@ -70,6 +70,9 @@ class TrainConfig:
     #: Pool the target's own points separately too (docs/model.md: the paper's target feature).
     target_branch: bool = True
     context_dropout: float = 0.0
+    #: Scale the scene context by a learned gate initialised at 0, so training starts as the context control
+    #: (beyond the paper; models/encoder.py). Needs ``target_branch``.
+    context_gate: bool = False
     #: Scale of the is-target input feature.
     id_weight: float = 1.0
     #: Decoder LSTM hidden size (paper: 128).
@@ -123,6 +126,7 @@ MODEL_FIELDS: Final[tuple[str, ...]] = (
     "iterations",
     "target_branch",
     "context_dropout",
+    "context_gate",
     "id_weight",
     "hidden",
     "dec_dropout",

@@ -343,7 +343,7 @@ def checkpoint_name(hp: dict[str, Any]) -> str:
     ``UST``, ``UST-variety``, ``UST-displacement`` (an output other than the residual), ``UST without
     context`` (context range 0), ``UST-180`` (another range), ``UST [xy,t]`` (other input features), ``UST (3
     iterations)``, ``UST no-state`` (no last-state input), ``UST +drop-aug 0.3`` (trained with dropped
-    observations); a trained baseline is just its name (``LSTM``).
+    observations), ``UST +gate`` (the zero-initialised context gate); a trained baseline is just its name (``LSTM``).
     """
     from ust_bench.models.encoder import DEFAULT_FEATURES, parse_features
 
@@ -371,6 +371,8 @@ def checkpoint_name(hp: dict[str, Any]) -> str:
         name += f" +drop-aug {hp['augment_drop']:g}"
     if hp.get("train_full_tracks", False):
         name += " +all-tracks"
+    if hp.get("context_gate", False):
+        name += " +gate"
     if hp.get("final_fit", False):
         name += " (final fit: train+val)"
     return name

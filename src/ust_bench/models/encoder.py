@@ -95,6 +95,10 @@ class USTEncoder(nn.Module):
             and concatenate the result to the context.
         target_width: width of the target branch (default: ``width``).
         context_dropout: dropout probability on the output context (training only).
+        context_gate: multiply the scene context by a learned scalar initialised at 0 before the target branch is
+            concatenated (beyond the paper), so that training starts from the target's own points alone, as the
+            context control (``--context-range 0``) does, and lets the neighbours in as far as they pay. Needs
+            ``target_branch``.
         id_weight: multiplier of the ``is_target`` feature (1 is the paper's binary id).
         naive: run the padded reference (masked BatchNorm, masked max, explicit concatenation) instead of the
             packed, factored form. Same parameters and same results; slower. For tests and benchmarks.
@@ -112,6 +116,7 @@ class USTEncoder(nn.Module):
         context_dropout: float = 0.0,
         id_weight: float = 1.0,
         naive: bool = False,
+        context_gate: bool = False,
     ) -> None:
         super().__init__()
         if iterations < 1:
@@ -120,6 +125,8 @@ class USTEncoder(nn.Module):
             raise ValueError(f"refine_input must be one of {REFINE_INPUTS}, got {refine_input!r}")
         if not 0.0 <= context_dropout < 1.0:
             raise ValueError(f"context_dropout must be in [0, 1), got {context_dropout}")
+        if context_gate and not target_branch:
+            raise ValueError("context_gate starts from the target branch alone: it needs target_branch")
         self.features = parse_features(features)
         self.in_dim = sum(FEATURE_GROUPS[g] for g in self.features)
         self.width = width
@@ -135,6 +142,8 @@ class USTEncoder(nn.Module):
         t_width = (target_width or width) if target_branch else 0
         self.target_mlp = PointMLP(self.in_dim, t_width, n_layers) if target_branch else None
         self.dropout = nn.Dropout(context_dropout)
+        # only a gated encoder has the parameter, so ungated checkpoints keep their exact state dict
+        self.gate: nn.Parameter | None = nn.Parameter(torch.zeros(1)) if context_gate else None
         self.out_dim = width + t_width
         #: ``"segment"`` or ``"scatter"`` (:data:`POOLS`); same values, the ONNX export switches its copy to scatter.
         self.pool = "segment"
@@ -201,6 +210,9 @@ class USTEncoder(nn.Module):
             ctx = self._scene_naive(x, point_sample, num_samples)  # [B, D]
         else:
             ctx = self._scene_packed(x, point_sample, num_samples)  # [B, D]
+        gate = self.gate
+        if gate is not None:
+            ctx = ctx * gate  # [B, D], 0 at initialisation
         if self.target_mlp is not None:
             own = points[:, self._id_col] > 0.5  # [P]
             if not torch.jit.is_scripting() and self.naive:

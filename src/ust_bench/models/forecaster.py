@@ -59,6 +59,7 @@ class Forecaster(L.LightningModule):
         iterations: embed-and-pool stages (paper: 2).
         target_branch: pool the target's own points separately too (see ``models/encoder.py``).
         context_dropout: dropout on the pooled context.
+        context_gate: scale the scene context by a learned gate initialised at 0 (beyond the paper).
         id_weight: scale of the is_target feature.
         hidden: decoder LSTM hidden size (paper: 128).
         dec_dropout: dropout on the decoder input.
@@ -109,6 +110,7 @@ class Forecaster(L.LightningModule):
         iterations: int = _D.iterations,
         target_branch: bool = _D.target_branch,
         context_dropout: float = _D.context_dropout,
+        context_gate: bool = _D.context_gate,
         id_weight: float = _D.id_weight,
         hidden: int = _D.hidden,
         dec_dropout: float = _D.dec_dropout,
@@ -157,6 +159,7 @@ class Forecaster(L.LightningModule):
                     "target_branch": target_branch,
                     "context_dropout": context_dropout,
                     "id_weight": id_weight,
+                    **({"context_gate": True} if context_gate else {}),
                 },
                 decoder_kw=dec_kw,
             )
