@@ -146,3 +146,36 @@ def test_cli_class_model_scores_each_class_with_its_model(tmp_path: Path, monkey
     bad = CliRunner().invoke(app, [*base, "--checkpoint", ckpts[0], "--class-model", f"walker={ckpts[1]}"])
     assert bad.exit_code == 2 and "CLASS one of vehicle, pedestrian, bicycle" in bad.output
     assert len(bad.output.strip().splitlines()) == 1
+
+
+def test_a_capped_run_is_windowed_alike_at_eval_and_refused_in_an_ensemble(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``train --max-neighbours 3``: the checkpoint records the cap, ``eval`` windows with it (its own cache, its
+    own row), and an ensemble with an uncapped run is refused (the members share one data)."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from ust_bench.bench.records import read_records
+    from ust_bench.cli import app
+
+    monkeypatch.setenv("UST_BENCH_HOME", str(tmp_path / "home"))
+    raw = tmp_path / "raw"
+    write_apolloscape(raw, n_files=3, frames_per_file=30, seed=2)
+    ckpts = {}
+    for name, extra in (("capped", ["--max-neighbours", "3"]), ("all", [])):
+        run = CliRunner().invoke(app, ["train", "apolloscape", "--raw", str(raw), "--epochs", "1", *extra,
+                                       "--limit-train-batches", "1", "--out", str(tmp_path / name)])  # fmt: skip
+        assert run.exit_code == 0, run.stderr
+        ckpts[name] = run.stdout.strip()
+    info = json.loads(CliRunner().invoke(app, ["info", ckpts["capped"], "--json"]).stdout)
+    assert info["hparams"]["max_neighbours"] == 3 and info["config"]["max_neighbours"] == 3
+    base = ["eval", "apolloscape", "--raw", str(raw), "--json"]
+    assert CliRunner().invoke(app, [*base, "--checkpoint", ckpts["capped"]]).exit_code == 0
+    record = read_records("apolloscape")[-1]
+    assert record["model"] == "UST (nearest 3)"
+    caches = sorted(p.name for p in (tmp_path / "home" / ".ust_bench_cache" / "apolloscape").iterdir())
+    assert len(caches) == 2  # the capped windowing is its own prepared data
+    bad = CliRunner().invoke(app, [*base, "--checkpoint", ckpts["capped"], "--ensemble", ckpts["all"]])
+    assert bad.exit_code == 2 and "windowed differently" in bad.output

@@ -215,6 +215,40 @@ def test_neighbours_within_range_by_closest_history_point() -> None:
     assert wide["num_points"] == 3 + 3 + 3 + 3  # track 3 enters at 11 m; track 5 (future only) never does
 
 
+def test_max_neighbours_keeps_the_nearest_agents_and_the_target() -> None:
+    rows = [(s, 1, 1, 0.0, 0.0) for s in range(3)]  # the target at the origin
+    rows += [(s, 2, 1, 8.0, 0.0) for s in range(3)]  # third nearest
+    rows += [(s, 3, 1, 2.0, 0.0) for s in range(3)]  # nearest
+    rows += [(0, 4, 1, 4.0, 0.0), (1, 4, 1, 40.0, 0.0), (2, 4, 1, 40.0, 0.0)]  # second: its closest point counts
+    rows += [(s, 5, 1, 60.0, 0.0) for s in range(3)]  # out of range: never context
+    rec = make_rec(rows)
+
+    def tracks(n: int | None) -> list[float]:
+        s = one(window_recording(rec, TOY, WindowParams(context_range=50.0, min_future=0, max_neighbours=n)), 1, 2)
+        return sorted({round(float(x), 3) for x in s["points"][:, F_X] if x not in (40.0,)})
+
+    assert tracks(None) == [0.0, 2.0, 4.0, 8.0]
+    assert tracks(2) == [0.0, 2.0, 4.0]
+    assert tracks(0) == [0.0]  # the target's own points only, as the context control
+    assert tracks(10) == tracks(None)
+
+
+def test_max_neighbours_left_at_none_keeps_the_cache_key() -> None:
+    from ust_bench.data.shards import cache_key
+
+    files = {"train": [], "val": []}
+    assert cache_key(TOY, WindowParams(), files) == cache_key(TOY, WindowParams(max_neighbours=None), files)
+    assert cache_key(TOY, WindowParams(), files) != cache_key(TOY, WindowParams(max_neighbours=8), files)
+    from dataclasses import asdict
+
+    from ust_bench.data.shards import params_payload
+
+    assert (
+        "max_neighbours" not in params_payload(WindowParams())
+        and len(params_payload(WindowParams())) == len(asdict(WindowParams())) - 1
+    )
+
+
 def test_context_types_filter_keeps_the_target() -> None:
     rows = [(s, 1, 3, 0.0, 0.0) for s in range(3)]  # a pedestrian target
     rows += [(s, 2, 1, 1.0, 0.0) for s in range(3)]  # a car

@@ -196,6 +196,9 @@ def prepare_cmd(
     out_dir: Annotated[Path | None, typer.Option("--out", help="cache root (default: $UST_BENCH_CACHE)")] = None,
     context_range: Annotated[float | None, typer.Option(help=_CONTEXT_HELP)] = None,
     align_heading: Annotated[bool, typer.Option(help="rotate samples to the target's heading")] = False,
+    max_neighbours: Annotated[
+        int | None, typer.Option(min=0, help="only the N agents nearest the target are context (default: all)")
+    ] = None,
     map_dir: MapOpt = None,
     fold: FoldOpt = None,
     val_raw: ValRawOpt = None,
@@ -219,6 +222,7 @@ def prepare_cmd(
             None,
             context_range=context_range,
             align_heading=align_heading,
+            max_neighbours=max_neighbours,
             cache=out_dir,
             map_dir=map_dir,
             fold=fold,
@@ -302,6 +306,9 @@ def train_cmd(
     strategy: Annotated[str | None, _opt("strategy", "Lightning strategy (auto, ddp, ...)")] = None,
     context_range: Annotated[float | None, _opt("context_range", _CONTEXT_HELP)] = None,
     align_heading: Annotated[bool | None, _opt("align_heading", "heading-aligned target frame")] = None,
+    max_neighbours: Annotated[
+        int | None, _opt("max_neighbours", "only the N agents nearest the target are context", min=0)
+    ] = None,
     augment_rotation: Annotated[bool | None, _opt("augment_rotation", "random-rotation augmentation")] = None,
     target_branch: Annotated[bool | None, _opt("target_branch", "pool the target's own points separately too")] = None,
     context_dropout: Annotated[float | None, _opt("context_dropout", "dropout on the pooled context")] = None,
@@ -356,7 +363,8 @@ def train_cmd(
     options = {
         "decoder": decoder, "network": network, "epochs": epochs, "batch_size": batch_size, "lr": lr, "seed": seed,
         "devices": devices, "num_nodes": num_nodes, "strategy": strategy, "context_range": context_range,
-        "align_heading": align_heading, "augment_rotation": augment_rotation, "target_branch": target_branch,
+        "align_heading": align_heading, "max_neighbours": max_neighbours, "augment_rotation": augment_rotation,
+        "target_branch": target_branch,
         "context_dropout": context_dropout, "context_gate": context_gate, "dec_output": dec_output,
         "type_weights": type_weights,
         "schedule": schedule, "limit_train_batches": limit_train_batches, "num_modes": num_modes,
@@ -412,6 +420,7 @@ def render_config(values: dict[str, Any], sources: dict[str, str]) -> None:
         "num_modes": f"{entry.spec.num_modes} (the dataset's)",
         "fold": "-",
         "limit_train_batches": "the whole split",
+        "max_neighbours": "every agent in range",
     }
     t = Table(title=f"{entry.name}: resolved settings")
     for col in ("setting", "value", "from"):

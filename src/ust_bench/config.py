@@ -42,6 +42,8 @@ class TrainConfig:
     context_range: float | None = None
     #: Rotate each sample to the target's heading. The paper uses a translation-only target frame.
     align_heading: bool = False
+    #: Only the N other agents nearest the target are context (beyond the paper); None: every agent in range.
+    max_neighbours: int | None = None
     #: Paper section IV-B: batch 128.
     batch_size: int = 128
     #: Random rotations of each training sample: the point set has no preferred orientation (8 % WSADE at 50 epochs

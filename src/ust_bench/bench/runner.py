@@ -32,6 +32,7 @@ def make_datamodule(
     *,
     context_range: float | None = None,
     align_heading: bool = False,
+    max_neighbours: int | None = None,
     batch_size: int = TrainConfig.batch_size,
     augment_rotation: bool = False,
     augment_drop: float = 0.0,
@@ -60,7 +61,7 @@ def make_datamodule(
         raw=raw or None,
         data_dir=data,
         cache_root=cache,
-        params=entry.store.params(entry.spec, context_range, align_heading),
+        params=entry.store.params(entry.spec, context_range, align_heading, max_neighbours),
         batch_size=batch_size,
         augment_rotation=augment_rotation,
         augment_drop=augment_drop,
@@ -92,6 +93,7 @@ def datamodule_for(
         data,
         context_range=cfg.context_range,
         align_heading=cfg.align_heading,
+        max_neighbours=cfg.max_neighbours,
         batch_size=cfg.batch_size,
         augment_rotation=cfg.augment_rotation,
         augment_drop=cfg.augment_drop,
@@ -115,6 +117,7 @@ def model_options(dm: PointSetDataModule, cfg: TrainConfig) -> dict[str, Any]:
         "type_weights": class_weights(cfg.type_weights, dm.manifest, dm.train_splits(), spec.metric_classes),
         "context_range": dm.context_option(),
         "align_heading": dm.entry.store.align_heading(dm.params),
+        "max_neighbours": dm.entry.store.max_neighbours(dm.params),
         "num_modes": cfg.num_modes or spec.num_modes,
         "fold": cfg.fold or "",
         "final_fit": dm.final_fit,
@@ -373,6 +376,8 @@ def checkpoint_name(hp: dict[str, Any]) -> str:
         name += " +all-tracks"
     if hp.get("context_gate", False):
         name += " +gate"
+    if hp.get("max_neighbours") is not None:
+        name += f" (nearest {hp['max_neighbours']})"
     if hp.get("final_fit", False):
         name += " (final fit: train+val)"
     return name
@@ -512,20 +517,21 @@ def predictor_with_data(
         if fold is not None and trained != fold:
             raise ValueError(f"{checkpoint} was trained on fold {trained!r}, not {fold!r} (its held-out scene)")
         fold = trained
-    context_range, align_heading = recorded_windowing(hp)
+    context_range, align_heading, max_neighbours = recorded_windowing(hp)
     if reuse is not None and reuse.fold == fold and reuse.params == entry.store.params(spec, *recorded_windowing(hp)):
         return model, name, info, reuse
     dm = make_datamodule(
-        dataset, raw, data, context_range=context_range, align_heading=align_heading, map_dir=map_dir, fold=fold,
-        val_raw=val_raw,
+        dataset, raw, data, context_range=context_range, align_heading=align_heading, max_neighbours=max_neighbours,
+        map_dir=map_dir, fold=fold, val_raw=val_raw,
     )  # fmt: skip
     return model, name, info, dm
 
 
-def recorded_windowing(hp: dict[str, Any]) -> tuple[float | None, bool]:
+def recorded_windowing(hp: dict[str, Any]) -> tuple[float | None, bool, int | None]:
     """The windowing a checkpoint's hyper-parameters record: (context range in the store's unit or None for the
-    dataset's default, heading-aligned); a baseline's empty hyper-parameters give the defaults."""
-    return hp.get("context_range"), bool(hp.get("align_heading", False))
+    dataset's default, heading-aligned, the cap on context agents or None); a baseline's empty hyper-parameters
+    give the defaults."""
+    return hp.get("context_range"), bool(hp.get("align_heading", False)), hp.get("max_neighbours")
 
 
 #: ``eval --split all-folds``: every fold's test split, and their mean.

@@ -109,8 +109,11 @@ class PreparedStore(ABC):
     context_unit: str = "m"
 
     @abstractmethod
-    def params(self, spec: DatasetSpec, context_range: float | None, align_heading: bool) -> WindowingParams:
-        """Windowing parameters from the CLI's options (``context_range`` in ``context_unit``; None: default)."""
+    def params(
+        self, spec: DatasetSpec, context_range: float | None, align_heading: bool, max_neighbours: int | None = None
+    ) -> WindowingParams:
+        """Windowing parameters from the CLI's options (``context_range`` in ``context_unit``; None: default;
+        ``max_neighbours``: only that many nearest other agents as context, None: all)."""
 
     @abstractmethod
     def context_option(self, params: WindowingParams) -> float:
@@ -123,6 +126,10 @@ class PreparedStore(ABC):
     def align_heading(self, params: WindowingParams) -> bool:
         """Whether ``params`` rotate samples to the target heading (recorded in checkpoints)."""
         return bool(getattr(params, "align_heading", False))
+
+    def max_neighbours(self, params: WindowingParams) -> int | None:
+        """The cap on context agents of ``params``, or None (recorded in checkpoints)."""
+        return getattr(params, "max_neighbours", None)
 
     @abstractmethod
     def directory(

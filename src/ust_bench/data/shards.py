@@ -104,6 +104,16 @@ def source_identity(files: Iterable[Source]) -> list[dict[str, Any]]:
     return [identity(p, dirs) for p in files]
 
 
+def params_payload(params: Any) -> dict[str, Any]:
+    """The windowing parameters as the cache key and the manifest record them: every field, except an optional
+    one left at None (``max_neighbours``), so that adding such a field keeps the keys of every cache without it."""
+    return {k: v for k, v in asdict(params).items() if not (k in _OPTIONAL_PARAMS and v is None)}
+
+
+#: Windowing fields added after the first caches: recorded only when set.
+_OPTIONAL_PARAMS: Final[tuple[str, ...]] = ("max_neighbours",)
+
+
 def cache_key(
     spec: DatasetSpec,
     params: WindowParams,
@@ -122,7 +132,7 @@ def cache_key(
         "schema_version": SCHEMA_VERSION,
         "spec": {k: (sorted(v) if isinstance(v, frozenset) else v) for k, v in asdict(spec).items() if k != "type_map"}
         | {"type_map": {str(k): int(v) for k, v in spec.type_map.items()}},
-        "params": asdict(params),
+        "params": params_payload(params),
         "extra": extra or {},
         "splits": ident,
     }
@@ -469,7 +479,7 @@ def _manifest(
         "dataset": spec.name,
         "schema_version": SCHEMA_VERSION,
         "key": key,
-        "params": asdict(params),
+        "params": params_payload(params),
         "extra": extra or {},
         "hist_steps": spec.hist_steps,
         "fut_steps": spec.fut_steps,

@@ -20,12 +20,17 @@ class PointSetStore(PreparedStore):
 
     layout = "point-sets"
 
-    def params(self, spec: DatasetSpec, context_range: float | None, align_heading: bool) -> WindowingParams:
+    def params(
+        self, spec: DatasetSpec, context_range: float | None, align_heading: bool, max_neighbours: int | None = None
+    ) -> WindowingParams:
         from ust_bench.data.windows import WindowParams
 
+        if max_neighbours is not None and max_neighbours < 0:
+            raise ValueError(f"max_neighbours must be >= 0, got {max_neighbours}")
         return WindowParams(
             context_range=spec.context_range if context_range is None else context_range,
             align_heading=align_heading,
+            max_neighbours=max_neighbours,
         )
 
     def context_option(self, params: WindowingParams) -> float:

@@ -75,6 +75,10 @@ class WindowParams:
     # Sliding windows whose history would start before the recording's first step are skipped: before it the
     # scene was not recorded at all, which is not the same as an agent missing from a recorded step.
     full_history_span: bool = True
+    # None: every agent within range is context. N: only the N other agents nearest the target (by their closest
+    # history point) are (beyond the paper; a cap the field uses to bound the scene). Left out of the cache key
+    # when None, so the caches of every run without it keep their keys.
+    max_neighbours: int | None = None
 
 
 @dataclass
@@ -332,7 +336,7 @@ def _cut_window(
     track_type = grid.track_type
 
     vel, has_vel = _history_velocity(hpos, ht, hp)
-    si, ni, ti = _select_points(hpos, hp, origin, tgt, context_ok, params.context_range**2)
+    si, ni, ti = _select_points(hpos, hp, origin, tgt, context_ok, params.context_range**2, params.max_neighbours)
     heading = _frame_heading(hpos, hp, origin, tgt, params)  # [k]
     cos, sin = np.cos(heading), np.sin(heading)
 
@@ -393,9 +397,16 @@ def _history_velocity(hpos: np.ndarray, ht: np.ndarray, hp: np.ndarray) -> tuple
 
 
 def _select_points(
-    hpos: np.ndarray, hp: np.ndarray, origin: np.ndarray, tgt: np.ndarray, context_ok: np.ndarray, range2: float
+    hpos: np.ndarray,
+    hp: np.ndarray,
+    origin: np.ndarray,
+    tgt: np.ndarray,
+    context_ok: np.ndarray,
+    range2: float,
+    max_neighbours: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Neighbour selection: closest history point within range of the target's current position.
+    """Neighbour selection: closest history point within range of the target's current position, and with
+    ``max_neighbours`` only that many of the nearest such tracks (ties by track order).
 
     Returns:
         (sample, track, slot) indices [P] of the selected points, ordered by sample, track, time.
@@ -403,8 +414,13 @@ def _select_points(
     k = len(tgt)
     d2 = ((hpos[None, :, :, :] - origin[:, None, None, :]) ** 2).sum(-1)  # [k, N, Th]
     d2 = np.where(hp[None], d2, np.inf)
-    near = d2.min(axis=2) <= range2  # [k, N]
+    closest = d2.min(axis=2)  # [k, N]
+    near = closest <= range2  # [k, N]
     near &= context_ok[None, :]
+    near[np.arange(k), tgt] = False
+    if max_neighbours is not None:
+        rank = np.argsort(np.argsort(np.where(near, closest, np.inf), axis=1, kind="stable"), axis=1)  # [k, N]
+        near &= rank < max_neighbours
     near[np.arange(k), tgt] = True  # the target is always in its own point set
     sel = near[:, :, None] & hp[None]  # [k, N, Th]
     return np.nonzero(sel)

@@ -83,6 +83,7 @@ class Forecaster(L.LightningModule):
             eval/predict window alike; None when not recorded (eval then takes the dataset's default). 0 is a
             real value: the target's own points only (the context control).
         align_heading: whether the training data was heading-aligned, recorded likewise.
+        max_neighbours: the cap on context agents of the training data (None: all), recorded likewise.
         augment_drop: P of the missing-observation augmentation the training data had (``--augment-drop``), recorded
             so that the run gets its own table row; the augmentation itself runs in the dataset.
         train_full_tracks: whether the training split also targeted every fully observed track, recorded likewise.
@@ -130,6 +131,7 @@ class Forecaster(L.LightningModule):
         fold: str = "",
         context_range: float | None = None,
         align_heading: bool = _D.align_heading,
+        max_neighbours: int | None = _D.max_neighbours,
         augment_drop: float = _D.augment_drop,
         train_full_tracks: bool = _D.train_full_tracks,
         final_fit: bool = _D.final_fit,

@@ -34,9 +34,13 @@ class HighwayStore(PreparedStore):
     stores_points = False
     context_unit = "ft"
 
-    def params(self, spec: DatasetSpec, context_range: float | None, align_heading: bool) -> WindowingParams:
+    def params(
+        self, spec: DatasetSpec, context_range: float | None, align_heading: bool, max_neighbours: int | None = None
+    ) -> WindowingParams:
         from ust_bench.datasets.ngsim.highway import HighwayWindowParams
 
+        if max_neighbours is not None:
+            raise ValueError("ngsim: --max-neighbours is not part of the protocol (its context is a lane box)")
         if align_heading:
             raise ValueError("ngsim: --align-heading is not part of the protocol (x is lateral, y longitudinal)")
         return HighwayWindowParams(context_range_ft=CONTEXT_FT if context_range is None else context_range)
