@@ -182,26 +182,29 @@ def combine(model: Any, name: str, info: dict[str, Any], ecfg: EvalConfig) -> tu
         ValueError: an ensemble or class model without a checkpoint, a member windowed differently, a multimodal
             model, or an unknown class.
     """
-    from ust_bench.bench.inventory import check_checkpoint
-    from ust_bench.bench.runner import load_predictor
-    from ust_bench.models.ensemble import RotationAveraged, SeedEnsemble
+    from ust_bench.models.ensemble import ByClass, RotationAveraged, SeedEnsemble
 
+    if (ecfg.ensemble or ecfg.class_models) and "checkpoint" not in info:
+        raise ValueError("--ensemble and --class-model combine checkpoints with --checkpoint's: give a checkpoint")
     if ecfg.ensemble:
-        if "checkpoint" not in info:
-            raise ValueError("--ensemble averages checkpoints with --checkpoint's: give a checkpoint")
-        spec = get_dataset(ecfg.dataset).spec
-        members, window = [model], _windowing(info["hparams"])  # one data for all members
-        for path in ecfg.ensemble:
-            check_checkpoint(Path(path), ecfg.dataset)
-            member, _, member_info = load_predictor(Path(path), None, spec.hist_steps, spec.fut_steps)
-            if _windowing(member_info["hparams"]) != window:
-                raise ValueError(f"{path}: windowed differently from {info['checkpoint']}; an ensemble shares its data")
-            members.append(member)
+        members = [model, *(_member(path, info, ecfg.dataset) for path in ecfg.ensemble)]
         model = SeedEnsemble(members)
         name += f" (ensemble of {len(members)})"
         info = info | {"ensemble": [info["checkpoint"], *ecfg.ensemble]}
     if ecfg.class_models:
-        model, name, info = _by_class(model, name, info, ecfg)
+        classes = dict(get_dataset(ecfg.dataset).spec.metric_classes or {})
+        by_class, chosen = [], {}
+        for pair in ecfg.class_models:
+            cls, sep, paths = pair.partition("=")
+            if not sep or cls not in classes:
+                valid = ", ".join(classes) or "none: this dataset has no metric classes"
+                raise ValueError(f"--class-model {pair!r}: give CLASS=CKPT with CLASS one of {valid}")
+            chosen[cls] = paths.split(",")
+            nets = [_member(path, info, ecfg.dataset) for path in chosen[cls]]
+            by_class.append((classes[cls][0], nets[0] if len(nets) == 1 else SeedEnsemble(nets)))
+            name += f" +{cls} model" + (f" (ensemble of {len(nets)})" if len(nets) > 1 else "")
+        model = ByClass(model, by_class)
+        info = info | {"class_models": chosen}
     if ecfg.rotations > 1:
         model = RotationAveraged(model, ecfg.rotations)
         name += f" +rot-avg {ecfg.rotations}"
@@ -209,33 +212,17 @@ def combine(model: Any, name: str, info: dict[str, Any], ecfg: EvalConfig) -> tu
     return model, name, info
 
 
-def _by_class(model: Any, name: str, info: dict[str, Any], ecfg: EvalConfig) -> tuple[Any, str, dict[str, Any]]:
-    """``model`` with each ``CLASS=CKPT`` of ``ecfg.class_models`` predicting that metric class's objects."""
+def _member(path: str, info: dict[str, Any], dataset: str) -> Any:
+    """A further checkpoint of a combination, refused unless windowed as ``info``'s: the members share one data."""
     from ust_bench.bench.inventory import check_checkpoint
     from ust_bench.bench.runner import load_predictor
-    from ust_bench.models.ensemble import ByClass, SeedEnsemble
 
-    spec = get_dataset(ecfg.dataset).spec
-    classes = dict(spec.metric_classes or {})
-    if "checkpoint" not in info:
-        raise ValueError("--class-model replaces part of --checkpoint's predictions: give a checkpoint")
-    members, chosen = [], {}
-    for pair in ecfg.class_models:
-        cls, sep, paths = pair.partition("=")
-        if not sep or cls not in classes:
-            valid = ", ".join(classes) or "none: this dataset has no metric classes"
-            raise ValueError(f"--class-model {pair!r}: give CLASS=CKPT with CLASS one of {valid}")
-        nets = []
-        for path in paths.split(","):
-            check_checkpoint(Path(path), ecfg.dataset)
-            net, _, net_info = load_predictor(Path(path), None, spec.hist_steps, spec.fut_steps)
-            if _windowing(net_info["hparams"]) != _windowing(info["hparams"]):
-                raise ValueError(f"{path}: windowed differently from {info['checkpoint']}; class models share the data")
-            nets.append(net)
-        members.append((classes[cls][0], nets[0] if len(nets) == 1 else SeedEnsemble(nets)))
-        chosen[cls] = paths.split(",")
-    name += "".join(f" +{cls} model" + (f" (ensemble of {len(p)})" if len(p) > 1 else "") for cls, p in chosen.items())
-    return ByClass(model, members), name, info | {"class_models": chosen}
+    spec = get_dataset(dataset).spec
+    check_checkpoint(Path(path), dataset)
+    net, _, net_info = load_predictor(Path(path), None, spec.hist_steps, spec.fut_steps)
+    if _windowing(net_info["hparams"]) != _windowing(info["hparams"]):
+        raise ValueError(f"{path}: windowed differently from {info['checkpoint']}; a combination shares its data")
+    return net
 
 
 def _windowing(hp: dict[str, Any]) -> tuple[Any, ...]:

@@ -129,6 +129,8 @@ class PointSetDataModule(L.LightningDataModule):
             raise ValueError("give raw files (raw=...) or a prepared directory (data_dir=...)")
         if val_raw is not None and raw is None:
             raise ValueError("a separate validation source (val_raw) needs the training sources (raw) beside it")
+        if val_raw and (entry.spec.folds or entry.reader.split_aware):
+            raise ValueError(f"{entry.name} holds its scenes out by fold (--fold): it takes no --val-raw")
         if not 0.0 <= augment_drop <= 1.0:
             raise ValueError(f"augment_drop must lie in [0, 1], got {augment_drop}")
         if map_dir is not None and (entry.maps is None or not entry.maps.needs_dir):
@@ -203,8 +205,8 @@ class PointSetDataModule(L.LightningDataModule):
         return maps is not None and (not maps.needs_dir or self.map_dir is not None)
 
     def extra(self) -> dict[str, Any]:
-        """Further conversion parameters (part of the cache key): the fold, the map source and lane parameters,
-        and whether the training split targets every fully observed track."""
+        """Further conversion parameters (part of the cache key): the fold, the origins of sources of several,
+        the map files and lane parameters, and whether the training split targets every fully observed track."""
         fold = {} if self.fold is None else {"fold": self.fold}
         if self.raw is not None and self.origins():
             fold["origins"] = sorted(set(self.origins().values()))
