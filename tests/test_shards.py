@@ -126,6 +126,7 @@ CHANGED: dict[str, Any] = {
     "min_future": 0,
     "stride": 2,
     "full_history_span": False,
+    "max_neighbours": 8,
 }
 
 
@@ -257,7 +258,8 @@ def test_manifest_counts_equal_decoded_rows(raw_dir: Path, tmp_path: Path) -> No
     d, m, _ = prepare(APOLLOSCAPE, apolloscape.read, splits, tmp_path / "c", WindowParams())
     assert json.loads((d / MANIFEST).read_text()) == m
     assert m["key"] == d.name.split("-", 1)[1]
-    assert m["params"] == {f.name: getattr(WindowParams(), f.name) for f in fields(WindowParams)}
+    unset = {"max_neighbours"}  # an optional field left at None is not recorded (shards.params_payload)
+    assert m["params"] == {f.name: getattr(WindowParams(), f.name) for f in fields(WindowParams) if f.name not in unset}
     for split, paths in splits.items():
         got = read_split(d / split)
         st = m["splits"][split]
