@@ -346,7 +346,8 @@ def checkpoint_name(hp: dict[str, Any]) -> str:
     ``UST``, ``UST-variety``, ``UST-displacement`` (an output other than the residual), ``UST without
     context`` (context range 0), ``UST-180`` (another range), ``UST [xy,t]`` (other input features), ``UST (3
     iterations)``, ``UST no-state`` (no last-state input), ``UST +drop-aug 0.3`` (trained with dropped
-    observations), ``UST +gate`` (the zero-initialised context gate); a trained baseline is just its name (``LSTM``).
+    observations), ``UST (wsade-weighted loss)`` (``--type-weights``), ``UST +gate`` (the zero-initialised context
+    gate); a trained baseline is just its name (``LSTM``).
     """
     from ust_bench.models.encoder import DEFAULT_FEATURES, parse_features
 
@@ -374,6 +375,9 @@ def checkpoint_name(hp: dict[str, Any]) -> str:
         name += f" +drop-aug {hp['augment_drop']:g}"
     if hp.get("train_full_tracks", False):
         name += " +all-tracks"
+    weights = (hp.get("run_config") or {}).get("type_weights", hp.get("type_weights") or "none")
+    if weights not in ("", "none"):  # the paper's pedestrian model: "increasing the pedestrians' weight in the loss"
+        name += " (wsade-weighted loss)" if weights == "wsade" else " (weighted loss)"
     if hp.get("context_gate", False):
         name += " +gate"
     if hp.get("max_neighbours") is not None:

@@ -57,9 +57,9 @@ ABLATION_ONLY: tuple[str, ...] = ("features", "iterations")
 
 #: Hyper-parameters that do not make another run: the seed (seeds are pooled within a row), the dataset (one
 #: table each), the fold (the split names it: one run per fold is one row of a fold table), the hardware it ran
-#: on, the metrics it logged, and the nested copy of the settings.
+#: on, the metrics it logged, the nested copy of the settings, and the loss weights (the model's name says them).
 _NOT_SETTINGS: Final[frozenset[str]] = frozenset(
-    {"seed", "dataset", "fold", "devices", "num_nodes", "strategy", "metrics", "run_config"}
+    {"seed", "dataset", "fold", "devices", "num_nodes", "strategy", "metrics", "run_config", "type_weights"}
 )
 #: Record fields beside ``hparams`` that are settings of the scored run: the training length ``ablate`` records,
 #: the training data where a record names it, and a robustness record's perturbation.
