@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -25,8 +26,8 @@ def test_committed_records_name_no_machine_path() -> None:
         for i, line in enumerate(path.read_text().splitlines(), start=1):
             rec = json.loads(line)
             for key in ("data", "checkpoint", "gt"):
-                value = str(rec.get(key, ""))
-                assert not value.startswith("/"), f"{path.name}:{i} [{key}] is a machine path: {value}"
+                value = str(rec.get(key, ""))  # a data label may list several sources: "A, B; --val-raw C"
+                assert not re.search(r"(^|[\s,;])/", value), f"{path.name}:{i} [{key}] names a machine path: {value}"
             if rec.get("split") == "test" and rec.get("submission"):
                 sub = ROOT / RECORDS_DIR / rec["submission"]
                 assert (sub / "prediction_result.txt").is_file(), f"{path.name}:{i}: its submission is not committed"
@@ -55,6 +56,10 @@ def test_publish_is_portable_and_idempotent(tmp_path: Path) -> None:
     assert (out / added["submission"] / "prediction_result.txt").read_text() == "1 2 3\n"
     assert publish([record], out, data_root=data_root, home=home) == []  # already there
     assert len((out / "apolloscape.jsonl").read_text().splitlines()) == 1
+    label = f"{data_root}/a.tar.gz, {data_root}/b.tar.xz; --val-raw {data_root}/c.tar.xz"
+    pooled = record | {"split": "heldout", "submission": None, "date": "2026-12-21 10:00", "data": label}
+    [added] = publish([pooled], out, data_root=data_root, home=home)
+    assert added["data"] == "$UST_BENCH_DATA/a.tar.gz, $UST_BENCH_DATA/b.tar.xz; --val-raw $UST_BENCH_DATA/c.tar.xz"
 
 
 def test_a_page_block_is_rebuilt_from_records(tmp_path: Path) -> None:

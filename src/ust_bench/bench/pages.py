@@ -14,7 +14,6 @@ figure in such a block is typed by hand; a test regenerates the pages and fails 
 
 from __future__ import annotations
 
-import os
 import re
 import shutil
 from dataclasses import dataclass
@@ -117,11 +116,9 @@ def update_pages(root: Path, records_dir: Path | None = None, pages: tuple[Path,
 
 def _portable(value: Any, prefixes: list[tuple[str, str]]) -> Any:
     """``value`` with each absolute path prefix replaced by its variable (nested dicts and lists too)."""
-    if isinstance(value, str):
+    if isinstance(value, str):  # every occurrence: a data label may list several sources
         for prefix, var in prefixes:
-            if value.startswith(prefix):
-                return var + value[len(prefix) :]
-            value = value.replace(prefix + os.sep, var + "/").replace(prefix + ", ", var + ", ")
+            value = re.sub(re.escape(prefix) + r"(?=$|[/,;\s])", lambda _, v=var: v, value)
         return value
     if isinstance(value, dict):
         return {k: _portable(v, prefixes) for k, v in value.items()}
