@@ -122,13 +122,18 @@ def test_turning_sequences_ranks_by_the_turn_and_skips_parked_and_partial_target
     hist = np.stack([np.linspace(-19.0, 0.0, 20), np.zeros(20)], axis=1)[None].repeat(4, 0)  # [4, 20, 2] east, 1 m/step
     t = np.arange(1, 31, dtype=np.float64)
     fut = np.stack([np.stack([t, np.zeros(30)], 1)] * 4)  # [4, 30, 2] straight on
-    phi = np.clip(t / 15.0, 0, np.pi / 2)
-    fut[1] = 15.0 * np.stack([np.sin(phi), 1.0 - np.cos(phi)], 1)  # a 90 degree left turn
-    fut[2] = 30.0 * np.stack([np.sin(phi / 2), 1.0 - np.cos(phi / 2)], 1)  # a gentler one, 45 degrees
+    for i, quarter in ((1, 1.0), (2, 0.5)):  # a 90 degree left turn, and a gentler 45 degree one, at 10 m/s
+        radius = 30.0 / (quarter * np.pi / 2)  # 30 m of arc
+        phi = t / radius  # [30]
+        fut[i] = radius * np.stack([np.sin(phi), 1.0 - np.cos(phi)], 1)
     fut_mask = np.ones((4, 30), bool)
     fut[3], fut_mask[3, -1] = fut[1], False  # turns too, but its future is not whole
     meta = pa.table({"recording": ["straight", "sharp", "gentle", "partial"]})
     assert turning_sequences(meta, hist, fut, fut_mask, 2) == ["sharp", "gentle"]
     parked = fut.copy()
-    parked[1] *= 0.01  # the sharp turn, within 10 m: not moving enough to show a turn
+    parked[1] *= 0.3  # the sharp turn, within 10 m: not moving enough to show a turn
     assert turning_sequences(meta, hist, parked, fut_mask, 1) == ["gentle"]
+    jump = fut.copy()
+    jump[0, -1] += [0.0, 8.0]  # straight on, then 8 m sideways in 0.1 s: a glitch, no turn
+    assert turning_sequences(meta, hist, fut, fut_mask, 3)[2] == "straight"
+    assert "straight" not in turning_sequences(meta, hist, jump, fut_mask, 3)

@@ -848,7 +848,14 @@ def plot_cmd(
                 raise ValueError(
                     f"--turning reads the futures of point-set data; {dataset.value} cuts its samples per batch"
                 )
-            found = turning_sequences(ds.meta, ds.data.hist, ds.data.fut, ds.data.fut_mask, turning + len(names))
+            found = turning_sequences(
+                ds.meta,
+                ds.data.hist,
+                ds.data.fut,
+                ds.data.fut_mask,
+                turning + len(names),
+                DATASETS[dataset.value].spec.dt,
+            )
             names += [n for n in found if n not in names][:turning]
         panels = []
         for seq in names:

@@ -351,23 +351,28 @@ def sample_scene(model: Any, batch: Any, *, context: bool = True) -> dict[str, A
     }
 
 
-def turning_sequences(meta: Any, hist: np.ndarray, fut: np.ndarray, fut_mask: np.ndarray, n: int) -> list[str]:
-    """The ``n`` recordings whose target turns most: the angle between the last observed second's heading and the
-    last predicted second's, among targets with a whole future that move at least 10 m in it (largest first).
+def turning_sequences(
+    meta: Any, hist: np.ndarray, fut: np.ndarray, fut_mask: np.ndarray, n: int, dt: float = 0.1
+) -> list[str]:
+    """The ``n`` recordings whose target turns most: the angle between its heading over the last observed second and
+    over the last future second, among targets with a whole future that move at least 10 m in it and never faster
+    than 40 m/s between two steps (a jump in the track is no turn), largest first.
 
     Args:
         meta: the per-sample table (``recording`` column).
         hist: [N, Th, 2] histories (target frame, m); fut: [N, Tf, 2] futures; fut_mask: [N, Tf].
         n: how many.
+        dt: seconds per step (``DatasetSpec.dt``).
     """
-    steps = 10  # 1 s at 10 Hz
+    steps = max(1, round(1.0 / dt))  # one second
     before = hist[:, -1] - hist[:, -1 - min(steps, hist.shape[1] - 1)]  # [N, 2]
     after = fut[:, -1] - fut[:, -1 - min(steps, fut.shape[1] - 1)]  # [N, 2]
-    angle = np.abs(
-        np.angle(np.exp(1j * (np.arctan2(after[:, 1], after[:, 0]) - np.arctan2(before[:, 1], before[:, 0]))))
-    )
+    turn = np.arctan2(after[:, 1], after[:, 0]) - np.arctan2(before[:, 1], before[:, 0])  # [N]
+    angle = np.abs(np.angle(np.exp(1j * turn)))  # [N] in [0, pi]
+    path = np.concatenate([hist[:, -1:], fut], axis=1)  # [N, 1 + Tf, 2]
+    speed = np.hypot(*np.moveaxis(np.diff(path, axis=1), -1, 0)) / dt  # [N, Tf] m/s
     moving = np.hypot(*(fut[:, -1] - hist[:, -1]).T) >= 10.0  # [N]
-    ok = fut_mask.all(axis=1) & moving & (np.hypot(*before.T) > 1.0)
+    ok = fut_mask.all(axis=1) & moving & (np.hypot(*before.T) > 1.0) & (speed.max(axis=1, initial=0.0) <= 40.0)
     order = [int(i) for i in np.argsort(-np.where(ok, angle, -1.0), kind="stable") if ok[i]]
     names = meta.column("recording").to_pylist()
     return [names[i] for i in order[:n]]
