@@ -21,6 +21,7 @@ from rich.table import Table
 from ust_bench import paths, registry
 from ust_bench.bench.ablate import ABLATIONS
 from ust_bench.config import DemoConfig, EvalConfig
+from ust_bench.data.spec import HELDOUT
 from ust_bench.datasets import DATASETS
 from ust_bench.errors import InputError
 
@@ -384,8 +385,6 @@ def train_cmd(
         return
     if (raw is None) == (data is None):
         fail("give exactly one of --raw or --data")
-    if val_raw and raw is None:
-        fail("--val-raw is prepared beside the training sources: give them with --raw")
     if all_folds:
         _train_all_folds(cfg, raw, data, out, progress)
         return
@@ -508,10 +507,6 @@ def eval_cmd(
         fail("--gt scores the test input: give it with --raw")
     spec = DATASETS[dataset.value].spec
     _check_split(spec, split)
-    if val_raw and (raw is None or gt is not None):
-        fail("--val-raw is prepared beside the training sources: give them with --raw (and no --gt)")
-    if split == "heldout" and raw is not None and not val_raw:
-        fail("--split heldout scores a separate validation source: give it with --val-raw")
     ecfg = resolve_eval(
         dataset.value,
         split=split,
@@ -557,7 +552,7 @@ def eval_cmd(
 
 def _check_split(spec: Any, split: str) -> None:
     """Refuse an unknown ``--split`` before any data is read."""
-    valid = ["train", "val", "test", "all", "heldout", *spec.folds, *(["all-folds"] if spec.folds else [])]
+    valid = ["train", "val", "test", "all", HELDOUT, *spec.folds, *(["all-folds"] if spec.folds else [])]
     if split == "all-folds" and not spec.folds:
         fail(f"{spec.name} has no folds; --split all-folds needs a dataset with folds")
     if split not in valid:

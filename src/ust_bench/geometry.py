@@ -170,6 +170,22 @@ def from_frenet(sd: Array, centerline: Array) -> Array:
     return _like(xy, sd)  # type: ignore[return-value]
 
 
+def segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance of points to segments ``a -> b`` (m), broadcast over the leading axes of all three.
+
+    Args:
+        p, a, b: [..., 2] points and segment end points; a zero-length segment is its end point.
+
+    Returns:
+        [...] the point-to-segment distance.
+    """
+    ab = b - a  # [..., 2]
+    len2 = (ab**2).sum(-1)  # [...]
+    u = np.clip(((p - a) * ab).sum(-1) / np.where(len2 > 0, len2, 1.0), 0.0, 1.0)  # [...]
+    d = a + u[..., None] * ab - p  # [..., 2]
+    return np.hypot(d[..., 0], d[..., 1])
+
+
 def cumulative_length(polyline: Array) -> Array:
     """Arc length at each vertex.
 

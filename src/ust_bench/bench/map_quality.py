@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ust_bench.data.centerlines import LaneArrays
+from ust_bench.geometry import segment_distance
 
 
 @dataclass(frozen=True)
@@ -47,13 +48,7 @@ def polyline_distance(points: np.ndarray, lanes: np.ndarray) -> np.ndarray:
     Returns:
         [N, L] the smallest point-to-segment distance over each polyline's S - 1 segments.
     """
-    a, b = lanes[:, :, :-1], lanes[:, :, 1:]  # [N, L, S-1, 2]
-    ab = b - a
-    ap = points[:, None, None, :] - a  # [N, L, S-1, 2]
-    denom = np.maximum((ab * ab).sum(-1), 1e-12)  # [N, L, S-1]
-    t = np.clip((ap * ab).sum(-1) / denom, 0.0, 1.0)  # [N, L, S-1]
-    closest = a + t[..., None] * ab  # [N, L, S-1, 2]
-    return np.linalg.norm(points[:, None, None, :] - closest, axis=-1).min(-1)  # [N, L]
+    return segment_distance(points[:, None, None, :], lanes[:, :, :-1], lanes[:, :, 1:]).min(-1)  # [N, L]
 
 
 def candidate_recall(lanes: LaneArrays, fut: np.ndarray, fut_mask: np.ndarray, radius: float = 2.0) -> Recall:

@@ -311,8 +311,7 @@ def plot_grid(
     for i, row in enumerate(panels):
         for j, (model, batch, title) in enumerate(row):
             kw = sample_scene(model, batch, context=context)
-            scene = _checked_scene(kw["history"], kw["future"], kw["predictions"], kw["probs"], kw["lanes"], None,
-                                   kw["context"])  # fmt: skip
+            scene = _checked_scene(**kw, neighbours=None)
             _draw(fig.add_subplot(rows, cols, i * cols + j + 1), scene, title, labelled=kw["probs"] is not None)
     return _save(fig, Path(out), dpi)
 

@@ -522,7 +522,11 @@ def predictor_with_data(
             raise ValueError(f"{checkpoint} was trained on fold {trained!r}, not {fold!r} (its held-out scene)")
         fold = trained
     context_range, align_heading, max_neighbours = recorded_windowing(hp)
-    if reuse is not None and reuse.fold == fold and reuse.params == entry.store.params(spec, *recorded_windowing(hp)):
+    if (
+        reuse is not None
+        and reuse.fold == fold
+        and reuse.params == entry.store.params(spec, context_range, align_heading, max_neighbours)
+    ):
         return model, name, info, reuse
     dm = make_datamodule(
         dataset, raw, data, context_range=context_range, align_heading=align_heading, max_neighbours=max_neighbours,

@@ -36,7 +36,8 @@ from ust_bench.bench.runner import (
     train,
 )
 from ust_bench.config import EvalConfig, TrainConfig, resolve_eval
-from ust_bench.data.datamodule import HELDOUT, PointSetDataModule
+from ust_bench.data.datamodule import PointSetDataModule
+from ust_bench.data.spec import HELDOUT
 from ust_bench.datasets import get_dataset
 from ust_bench.models.decoders import DECODERS
 
@@ -276,6 +277,8 @@ def score(
     )  # fmt: skip
     model, name, info = combine(model, name, info, ecfg)
     submission = None
+    if gt is not None and val_raw:
+        raise ValueError("--gt scores the test input in --raw: it takes no --val-raw")
     if gt is not None:
         if raw is None:
             raise ValueError("--gt scores the test input: give it with --raw")

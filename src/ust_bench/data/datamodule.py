@@ -21,10 +21,8 @@ from ust_bench.data.centerlines import LaneParams
 from ust_bench.data.dataset import ContiguousShardSampler, EpochSampler, PointSetDataset, identity_collate
 from ust_bench.data.entry import DatasetEntry, Prepared, Progress, WindowingParams
 from ust_bench.data.shards import MANIFEST, source_identity
+from ust_bench.data.spec import HELDOUT
 from ust_bench.errors import InputError
-
-#: The split of a separate validation source (``val_raw``, the CLI's ``--val-raw``).
-HELDOUT = "heldout"
 
 
 def _origin(root: Source) -> Path:
@@ -128,7 +126,7 @@ class PointSetDataModule(L.LightningDataModule):
         if raw is None and data_dir is None:
             raise ValueError("give raw files (raw=...) or a prepared directory (data_dir=...)")
         if val_raw is not None and raw is None:
-            raise ValueError("a separate validation source (val_raw) needs the training sources (raw) beside it")
+            raise ValueError("--val-raw is prepared beside the training sources: give them with --raw")
         if val_raw and (entry.spec.folds or entry.reader.split_aware):
             raise ValueError(f"{entry.name} holds its scenes out by fold (--fold): it takes no --val-raw")
         if not 0.0 <= augment_drop <= 1.0:

@@ -104,14 +104,14 @@ def source_identity(files: Iterable[Source]) -> list[dict[str, Any]]:
     return [identity(p, dirs) for p in files]
 
 
+#: Windowing fields added after the first caches: recorded only when set.
+_OPTIONAL_PARAMS: Final[tuple[str, ...]] = ("max_neighbours",)
+
+
 def params_payload(params: Any) -> dict[str, Any]:
     """The windowing parameters as the cache key and the manifest record them: every field, except an optional
     one left at None (``max_neighbours``), so that adding such a field keeps the keys of every cache without it."""
     return {k: v for k, v in asdict(params).items() if not (k in _OPTIONAL_PARAMS and v is None)}
-
-
-#: Windowing fields added after the first caches: recorded only when set.
-_OPTIONAL_PARAMS: Final[tuple[str, ...]] = ("max_neighbours",)
 
 
 def cache_key(

@@ -12,6 +12,9 @@ from enum import IntEnum
 from types import MappingProxyType
 from typing import ClassVar, Final
 
+#: The split of a separate validation source (the datamodule's ``val_raw``, the CLI's ``--val-raw``).
+HELDOUT: Final[str] = "heldout"
+
 
 class AgentType(IntEnum):
     """Canonical agent types. The codes equal ApolloScape's, which is the richest typed dataset here."""

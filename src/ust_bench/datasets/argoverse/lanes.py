@@ -13,7 +13,7 @@ from typing import Final
 
 import numpy as np
 
-from ust_bench.geometry import cumulative_length
+from ust_bench.geometry import cumulative_length, segment_distance
 
 #: Lane types of Argoverse 2 (av2-api ``LaneType``); Argoverse 1 lanes are all vehicle lanes.
 LANE_TYPES: Final[tuple[str, ...]] = ("VEHICLE", "BIKE", "BUS")
@@ -154,11 +154,7 @@ class LaneMap:
         segs = self._candidate_segments(p, radius)
         if not len(segs):
             return np.zeros(0, dtype=np.int64), np.zeros(0)
-        a, b = self._seg_a[segs], self._seg_b[segs]  # [m, 2]
-        ab = b - a
-        len2 = (ab**2).sum(-1)
-        u = np.clip(((p - a) * ab).sum(-1) / np.where(len2 > 0, len2, 1.0), 0.0, 1.0)  # [m]
-        dist = np.hypot(*(a + u[:, None] * ab - p).T)  # [m]
+        dist = segment_distance(p, self._seg_a[segs], self._seg_b[segs])  # [m]
         lane = self._seg_lane[segs]
         best = np.full(len(self._lane_ids), np.inf)
         np.minimum.at(best, lane, dist)

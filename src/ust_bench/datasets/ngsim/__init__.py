@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from ust_bench.data.entry import DatasetEntry, Lazy, Leaderboard, PreparedStore, Reader, WindowingParams
-from ust_bench.data.spec import DatasetSpec
+from ust_bench.data.spec import HELDOUT, DatasetSpec
 from ust_bench.datasets.ngsim.spec import CONTEXT_FT, NGSIM, PAPER_TABLE
 
 _READER = "ust_bench.datasets.ngsim.reader"
@@ -81,7 +81,7 @@ class HighwayStore(PreparedStore):
     ) -> tuple[Path, dict[str, Any], bool]:
         from ust_bench.datasets.ngsim.store import prepare_highway
 
-        if origins or "heldout" in splits:
+        if origins or HELDOUT in splits:
             raise ValueError("ngsim splits its recordings by time, not by file: give one --raw origin, no --val-raw")
 
         return prepare_highway(self._files(splits), cache_root, params, spec=spec, progress=progress, workers=workers)
