@@ -172,8 +172,19 @@ def test_ablation_table_uses_the_weighted_pair_and_validation_rows_only() -> Non
         for s, (split, v) in enumerate([("val", 1.3), ("val", 1.5), ("test", 7.0)])
     ]  # fmt: skip
     header, rows = table_rows(ablation_table("apolloscape", "context", recs))
-    assert header == ["variant", "seeds", "WSADE", "WSFDE"]
-    assert rows == [["UST", "2", "1.400 ± 0.141", "2.800 ± 0.283"]]
+    assert header == ["variant", "seeds", "WSADE", "WSFDE", "train s per run"]
+    assert rows == [["UST", "2", "1.400 ± 0.141", "2.800 ± 0.283", "-"]]
+    header, rows = table_rows(ablation_table("apolloscape", "context", recs, "test"))
+    assert rows == [["UST", "1", "7.000", "14.000", "-"]]
+
+
+def test_ablation_table_keeps_the_newest_data_and_names_the_training_time() -> None:
+    """An ablation on other data is another table: only the newest records' data is pooled."""
+    old = _records("iterations", {"1": [9.0, 9.0]})
+    new = [r | {"data": "e", "train_seconds": 100.0 + r["seed"]} for r in _records("iterations", {"1": [3.0, 3.2]})]
+    header, rows = table_rows(ablation_table("argoverse", "iterations", old + new))
+    assert rows == [["1 iteration", "2", "3.100 ± 0.141", "6.200 ± 0.283", "100-101"]]
+    assert ablation_table("argoverse", "iterations", old + new, "heldout") is None
 
 
 def test_reproduce_into_a_new_results_root_reuses_runs_and_their_records(av1_release: Path, tmp_path: Path) -> None:

@@ -27,6 +27,7 @@ from typer.testing import CliRunner, Result
 from ust_bench import paths
 from ust_bench.bench import runner
 from ust_bench.bench.records import read_records
+from ust_bench.bench.tables import run_label
 from ust_bench.cli import app
 from ust_bench.config import TrainConfig
 from ust_bench.data.datamodule import PointSetDataModule
@@ -145,6 +146,22 @@ def test_train_prints_the_checkpoint_path(data: dict[str, Path], tmp_path: Path)
     model = Forecaster.load_from_checkpoint(printed)
     assert model.hparams["dataset"] == "apolloscape" and model.hparams["decoder"] == "lstm"
     assert model.hparams["max_epochs"] == 1
+
+
+def test_train_sizes_the_network_from_width_depth_and_hidden(data: dict[str, Path], tmp_path: Path) -> None:
+    """``--width``, ``--n-layers`` and ``--hidden`` reach the network and the checkpoint, and name the run's row."""
+    run = tmp_path / "run"
+    sizes = ("--width", 48, "--n-layers", 3, "--hidden", 40)
+    result = ok(invoke("train", "apolloscape", "--raw", data["apollo"], "--out", run, *sizes, *TRAIN_QUICK))
+    model = Forecaster.load_from_checkpoint(result.stdout.strip().splitlines()[-1])
+    assert (model.hparams["width"], model.hparams["n_layers"], model.hparams["hidden"]) == (48, 3, 40)
+    linears = [m for m in model.net.encoder.modules() if isinstance(m, torch.nn.Linear)]
+    assert linears and all(m.out_features == 48 for m in linears)
+    lstm = next(m for m in model.net.modules() if isinstance(m, torch.nn.LSTM | torch.nn.LSTMCell))
+    assert lstm.hidden_size == 40
+    assert run_label({"width": 48, "n_layers": 3}, [{"width": 48, "n_layers": 3}, {"width": 128, "n_layers": 2}]) == (
+        "n_layers=3, width=48"
+    )
 
 
 def test_final_fit_trains_on_train_and_val_and_keeps_the_last_epoch(data: dict[str, Path], tmp_path: Path) -> None:

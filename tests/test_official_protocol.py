@@ -160,3 +160,34 @@ def test_train_eval_and_predict_under_the_protocol_with_the_centerline_decoder(
     written = np.load(out / "predictions.npz")
     assert sorted(k for k in written.files if not k.startswith("prob_")) == ["1006", "6", "68"]
     assert written["1006"].shape == (6, 30, 2) and np.isclose(written["prob_1006"].sum(), 1.0, atol=1e-4)
+
+
+def test_ablate_under_the_protocol_scores_the_carve_and_the_heldout_source(
+    sources: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``ablate --val-raw``: each run is scored on the carve (selection) and on the separate source (the reported
+    row); the heldout table counts the source's three sequences; a second call trains and scores nothing again."""
+    from ust_bench.bench.ablate import ablation_table
+    from ust_bench.bench.records import read_records
+    from ust_bench.bench.tables import table_rows
+
+    monkeypatch.setenv("UST_BENCH_HOME", str(tmp_path / "home"))
+    runner = CliRunner()
+    args = [
+        "ablate", "argoverse", "--what", "iterations", "--variants", "1", "--seeds", "0", "--epochs", "1",
+        "--raw", str(sources["forecasting"]), "--raw", str(sources["tnt_train"]),
+        "--val-raw", str(sources["tnt_val"]), "--map-dir", str(sources["maps"]), "--out", str(tmp_path / "abl"),
+    ]  # fmt: skip
+    torch.set_num_threads(1)
+    res = runner.invoke(app, args)
+    assert res.exit_code == 0, res.output
+    records = read_records("argoverse")
+    assert [r["split"] for r in records] == ["val", "heldout"]
+    assert records[1]["count"] == 3 and records[1]["variant"] == "1" and records[1]["train_seconds"] > 0
+    header, rows = table_rows(ablation_table("argoverse", "iterations", records, "heldout"))
+    assert header[-1] == "train s per run" and rows[0][:2] == ["1 iteration", "1"]
+    assert float(rows[0][2]) == pytest.approx(records[1]["metrics"]["ade"], abs=1e-3)
+    assert res.stdout.count("Fig. 6 - refinement iterations") == 2  # the carve's table, then the heldout source's
+    res = runner.invoke(app, args)
+    assert res.exit_code == 0 and "done before, kept" in res.output
+    assert len(read_records("argoverse")) == 2

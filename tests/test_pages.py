@@ -22,7 +22,7 @@ def test_committed_pages_are_generated_from_the_committed_records(page: Path) ->
 
 
 def test_committed_records_name_no_machine_path() -> None:
-    for path in sorted((ROOT / RECORDS_DIR).glob("*.jsonl")):
+    for path in sorted((ROOT / RECORDS_DIR).rglob("*.jsonl")):
         for i, line in enumerate(path.read_text().splitlines(), start=1):
             rec = json.loads(line)
             for key in ("data", "checkpoint", "gt"):
@@ -83,3 +83,45 @@ def test_block_spec() -> None:
     assert spec == BlockSpec("apolloscape", "test", "without context")
     with pytest.raises(ValueError, match="unknown term"):
         BlockSpec.parse("apolloscape epochs=50")
+
+
+def test_an_ablation_block_is_rebuilt_from_its_records(tmp_path: Path) -> None:
+    records = tmp_path / "docs" / "records"
+    records.mkdir(parents=True)
+    rows = [
+        {"dataset": "argoverse", "model": "UST", "split": split, "data": "d", "ablation": "iterations",
+         "variant": "2", "seed": seed, "metrics": {"ade": ade, "fde": 2 * ade}, "train_seconds": 300.0}
+        for split, seed, ade in [("val", 0, 2.0), ("heldout", 0, 1.5), ("heldout", 1, 1.7)]
+    ]  # fmt: skip
+    (records / "argoverse.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    page = tmp_path / "README.md"
+    page.write_text("<!-- BEGIN ust-bench pages: argoverse ablation=iterations split=heldout -->\n"
+                    "<!-- END ust-bench pages -->\n")  # fmt: skip
+    assert update_pages(tmp_path, pages=(Path("README.md"),)) == [page]
+    text = page.read_text()
+    assert "| 2 iterations | 2 | 1.600 ± 0.141 | 3.200 ± 0.283 | 300-300 |" in text and "from 2 records" in text
+    with pytest.raises(ValueError, match="unknown ablation"):
+        render_page("<!-- BEGIN ust-bench pages: argoverse ablation=widths -->\n<!-- END ust-bench pages -->", records)
+
+
+def test_a_robustness_block_is_rebuilt_from_the_published_robustness_records(tmp_path: Path) -> None:
+    """``publish --robustness`` keeps every level (records of one minute differ by level), and a ``robustness``
+    block tables them: one row per model, one column per level, drops first."""
+    home, root = tmp_path / "home", tmp_path / "repo"
+    levels = [("drop", 0.0, 1.0), ("drop", 0.5, 1.5), ("jitter", 0.2, 1.1)]
+    records = [
+        {"dataset": "apolloscape", "model": model, "split": "val", "date": "2026-12-21 06:00", "data": "d",
+         "perturbation": kind, "level": level, "perturb_seed": 0, "metrics": {"wsade": value + bump}}
+        for model, bump in (("CV", 0.5), ("UST", 0.0)) for kind, level, value in levels
+    ]  # fmt: skip
+    added = publish(records, root / RECORDS_DIR / "robustness", data_root=tmp_path, home=home)
+    assert len(added) == 6
+    page = root / "README.md"
+    page.write_text(
+        "<!-- BEGIN ust-bench pages: apolloscape robustness split=val metric=wsade -->\n<!-- END ust-bench pages -->\n"
+    )
+    update_pages(root, pages=(Path("README.md"),))
+    text = page.read_text()
+    assert "| model | drop 0 | drop 0.5 | jitter 0.2 |" in text
+    assert "| CV | 1.500 | 2.000 | 1.600 |" in text and "| UST | 1.000 | 1.500 | 1.100 |" in text
+    assert "6 records in `docs/records/robustness/apolloscape.jsonl`" in text

@@ -539,3 +539,39 @@ def test_run_robustness_on_the_test_input(tmp_path: Path) -> None:
     assert records[1]["metrics"]["wsade"] != plain["wsade"]
     assert records[2]["metrics"] == plain  # CV ignores time stamps
     assert all(r["gt"] == str(gt) for r in records)
+
+
+def test_runs_of_one_model_are_told_apart_in_the_table_and_the_figure(tmp_path: Path) -> None:
+    """Two UST runs that differ in a setting are two rows (named by it), CV one; ``plot robustness --from`` draws
+    the committed records."""
+    from typer.testing import CliRunner
+
+    from ust_bench.bench.records import append_record
+    from ust_bench.bench.robustness import robustness_table, run_names
+    from ust_bench.bench.tables import table_rows
+    from ust_bench.cli import app
+
+    def rec(model: str, hp: dict, kind: str, level: float, ade: float) -> dict:
+        return {"dataset": "argoverse", "model": model, "split": "heldout", "data": "d", "perturbation": kind,
+                "level": level, "perturb_seed": 0, "hparams": hp, "metrics": {"ade": ade}}  # fmt: skip
+
+    plain, aug = {"augment_drop": 0.0, "seed": 0}, {"augment_drop": 0.3, "seed": 0}
+    records = [
+        rec(model, hp, kind, level, base + level)
+        for model, hp, base in (("UST", plain, 3.0), ("UST", aug, 3.1), ("CV", {}, 3.3))
+        for kind, level in (("drop", 0.0), ("drop", 0.5), ("jitter", 0.1))
+    ]
+    assert run_names(records)[::3] == ["UST (augment_drop=0)", "UST (augment_drop=0.3)", "CV"]
+    header, rows = table_rows(robustness_table(records, metric="ade"))
+    assert header == ["model", "drop 0", "drop 0.5", "jitter 0.1"]
+    assert rows[1] == ["UST (augment_drop=0.3)", "3.100", "3.600", "3.200"] and len(rows) == 3
+    for r in records:
+        append_record(r, tmp_path / "records")
+    out = tmp_path / "fig.png"
+    res = CliRunner().invoke(app, ["plot", "robustness", "argoverse", "--from", str(tmp_path / "records"),
+                                   "--metric", "ade", "--out", str(out)])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    res = CliRunner().invoke(app, ["plot", "robustness", "argoverse", "--from", str(tmp_path / "records"),
+                                   "--split", "val", "--out", str(out)])  # fmt: skip
+    assert res.exit_code == 2 and "no robustness records of argoverse on val" in res.output

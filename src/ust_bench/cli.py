@@ -331,6 +331,9 @@ def train_cmd(
     num_modes: Annotated[int | None, _opt("num_modes", "K of a stochastic decoder", min=1)] = None,
     features: Annotated[str | None, _opt("features", "point features: xy,t,v,type,id or a subset with xy")] = None,
     iterations: Annotated[int | None, _opt("iterations", "embed-and-pool stages (paper: 2)", min=1)] = None,
+    width: Annotated[int | None, _opt("width", "encoder width D (paper: 128)", min=1)] = None,
+    n_layers: Annotated[int | None, _opt("n_layers", "Linear-BN-ReLU blocks per stage (paper: 2)", min=1)] = None,
+    hidden: Annotated[int | None, _opt("hidden", "decoder LSTM hidden size (paper: 128)", min=1)] = None,
     dec_state: Annotated[bool | None, _opt("dec_state", "feed the target's last state (position, velocity)")] = None,
     augment_drop: Annotated[
         float | None, _opt("augment_drop", "drop each sample's history points at a rate in [0, P]", min=0.0, max=1.0)
@@ -370,7 +373,8 @@ def train_cmd(
         "type_weights": type_weights,
         "schedule": schedule, "limit_train_batches": limit_train_batches, "num_modes": num_modes,
         "features": features, "iterations": iterations, "dec_state": dec_state, "augment_drop": augment_drop,
-        "train_full_tracks": train_full_tracks, "final_fit": final_fit,
+        "train_full_tracks": train_full_tracks, "final_fit": final_fit, "width": width, "n_layers": n_layers,
+        "hidden": hidden,
     }  # fmt: skip
     options = {k: (v.value if isinstance(v, enum.Enum) else v) for k, v in options.items()}
     all_folds = fold == "all-folds"
@@ -871,6 +875,12 @@ def plot_cmd(
 def plot_refinement_cmd(
     dataset: Annotated[DatasetName, typer.Argument()],
     out_file: Annotated[Path, typer.Option("--out", help="PNG to write")] = Path("refinement.png"),
+    split: Annotated[
+        str, typer.Option(help=f"the scored split: val, or {HELDOUT} (ablate --val-raw's separate source)")
+    ] = "val",
+    source: Annotated[
+        Path | None, typer.Option("--from", help="a records folder, e.g. docs/records (default: the results root)")
+    ] = None,
 ) -> None:
     """Fig. 6: top-1 ADE/FDE against the refinement iterations, mean over seeds with a ±1 std band (from the
     records of ``ablate --what iterations``)."""
@@ -878,7 +888,34 @@ def plot_refinement_cmd(
     from ust_bench.bench.records import read_records
 
     try:
-        path = plot_refinement(read_records(dataset.value), out_file, dataset.value)
+        path = plot_refinement(read_records(dataset.value, source), out_file, dataset.value, split)
+    except USER_ERRORS as e:
+        fail(_message(e))
+    stdout.print(str(path))
+
+
+@plot_app.command("robustness")
+def plot_robustness_cmd(
+    dataset: Annotated[DatasetName, typer.Argument()],
+    out_file: Annotated[Path, typer.Option("--out", help="PNG to write")] = Path("robustness.png"),
+    split: Annotated[str | None, typer.Option(help="only the records of this split (default: all)")] = None,
+    metric: Annotated[MetricName | None, typer.Option(help="the metric drawn (default: the dataset's primary)")] = None,
+    source: Annotated[
+        Path | None,
+        typer.Option(
+            "--from", help="a robustness records folder, e.g. docs/records/robustness (default: the results root)"
+        ),
+    ] = None,
+) -> None:
+    """The robustness curves of every run scored by ``ust-bench robustness`` (one line per run, one panel per
+    perturbation), from its records."""
+    from ust_bench.bench.robustness import plot_robustness, robustness_records
+
+    try:
+        records = robustness_records(dataset.value, split=split, root=source)
+        if not records:
+            raise ValueError(f"no robustness records of {dataset.value}" + (f" on {split}" if split else ""))
+        path = plot_robustness(records, out_file, metric=metric.value if metric else None)
     except USER_ERRORS as e:
         fail(_message(e))
     stdout.print(str(path))
@@ -1037,9 +1074,12 @@ def ablate_cmd(
     out: Annotated[Path | None, typer.Option("--out", help="ablation root (default: runs/<dataset>-ablate)")] = None,
     limit_train_batches: Annotated[int | None, typer.Option(help="batches per epoch (quick runs)")] = None,
     variants: Annotated[str | None, typer.Option(help="only these variants, comma-separated (default: all)")] = None,
+    map_dir: MapOpt = None,
+    val_raw: ValRawOpt = None,
 ) -> None:
-    """Train and score every variant of an ablation with every seed on the validation split; resumable (a run with
-    a record is kept, an interrupted one resumed). Prints the table; ``table`` shows it too."""
+    """Train and score every variant of an ablation with every seed on the validation split, and on the separate
+    validation source too where --val-raw gives one (the reported rows); resumable (a run with its records is
+    kept, an interrupted one resumed). Prints the tables; ``table`` shows them too."""
     from ust_bench.bench.ablate import ablation_table, parse_seeds, run_ablation
 
     if (raw is None) == (data is None):
@@ -1057,12 +1097,15 @@ def ablate_cmd(
             limit_train_batches=limit_train_batches,
             report=lambda line: console.print(escape(line)),
             variants=[v.strip() for v in variants.split(",") if v.strip()] if variants else None,
+            val_raw=val_raw,
+            map_dir=map_dir,
         )
     except USER_ERRORS as e:
         fail(_message(e))
-    table = ablation_table(dataset.value, what.value, records)
-    if table is not None:
-        stdout.print(table)
+    for split in ("val", HELDOUT) if val_raw else ("val",):
+        table = ablation_table(dataset.value, what.value, records, split)
+        if table is not None:
+            stdout.print(table)
 
 
 @app.command("reproduce")
@@ -1143,9 +1186,10 @@ def table_cmd(
             continue
         show(paper_table(tables[name], records))
         for what in ABLATIONS:
-            extra = ablation_table(name, what, records)
-            if extra is not None:
-                show(extra)
+            for split in ("val", HELDOUT):
+                extra = ablation_table(name, what, records, split)
+                if extra is not None:
+                    show(extra)
     if as_json:
         as_data = as_data if shown else {name: paper_table_json(tables[name], []) for name in tables}
         sys.stdout.write(dumps(as_data) + "\n")
@@ -1235,12 +1279,17 @@ def publish_cmd(
     source: Annotated[
         Path | None, typer.Option("--from", help="the results root to copy from (default: results/ under the home)")
     ] = None,
+    robustness: Annotated[
+        bool, typer.Option("--robustness", help="the robustness records: FROM/robustness into TO/robustness")
+    ] = False,
 ) -> None:
     """Copy result records (and the submission files of test rows) into the committed records folder, with machine
     paths replaced by $UST_BENCH_HOME and $UST_BENCH_DATA; prints how many were added."""
-    from ust_bench.bench.pages import BlockSpec, publish
+    from ust_bench.bench.pages import ROBUSTNESS, BlockSpec, publish
     from ust_bench.bench.records import read_records
 
+    if robustness:
+        source, to = (source or paths.results_root()) / ROBUSTNESS, to / ROBUSTNESS
     try:
         chosen = BlockSpec(dataset.value, split, model).select(read_records(dataset.value, source))
         added = publish(chosen, to)

@@ -25,8 +25,9 @@ from typing import Any, Final
 from rich.table import Table
 
 from ust_bench.atomic import atomic_write_text
-from ust_bench.bench.tables import SeedMean, fmt
+from ust_bench.bench.tables import SeedMean, data_identity, fmt
 from ust_bench.config import DEFAULT_FEATURES
+from ust_bench.data.spec import HELDOUT
 from ust_bench.datasets import get_dataset
 
 
@@ -109,6 +110,8 @@ def run_ablation(
     report: Callable[[str], None] | None = None,
     variants: Iterable[str] | None = None,
     train: bool = True,
+    val_raw: list[Path] | None = None,
+    map_dir: Path | None = None,
 ) -> list[dict[str, Any]]:
     """Train and score every variant of ``what`` with every seed; resumable (see the module docstring).
 
@@ -125,9 +128,12 @@ def run_ablation(
         report: called with a line after each run (progress).
         variants: only these variants (default: all of ``what``'s).
         train: False: only what exists (a finished run is scored, one that never finished is left out).
+        val_raw: a separate validation source (the official protocol): each run is also scored on it (split
+            ``heldout``), the reported rows; the validation split (a carve of the training sources) still selects.
+        map_dir: lane maps (Argoverse 1), as ``train`` takes them.
 
     Returns:
-        The records, one per (variant, seed), in variant then seed order.
+        The records, one per (variant, seed, split), in variant, seed, then split order.
 
     Raises:
         ValueError: an unknown ``what`` or variant.
@@ -142,15 +148,17 @@ def run_ablation(
     if unknown:
         raise ValueError(f"unknown {what} variant(s) {unknown}; valid: {list(ABLATIONS[what])}")
     seeds = list(seeds)
+    splits = ("val", HELDOUT) if val_raw else ("val",)
     records = []
     chosen = ABLATIONS[what] if variants is None else {v: ABLATIONS[what][v] for v in variants}
     for name, variant in chosen.items():
         for seed in seeds:
             directory = run_dir(out, what, name, seed)
-            saved = directory / "record.json"
-            if saved.is_file():
-                records.append(json.loads(saved.read_text()))
-                ensure_recorded(records[-1], results_root)
+            saved = [record_path(directory, split) for split in splits]
+            if all(p.is_file() for p in saved):
+                for p in saved:
+                    records.append(json.loads(p.read_text()))
+                    ensure_recorded(records[-1], results_root)
                 if report:
                     report(f"{what}/{name}/s{seed}: done before, kept")
                 continue
@@ -166,36 +174,57 @@ def run_ablation(
                 epochs=epochs,
                 limit_train_batches=limit_train_batches,
             )
-            record = train_and_score(cfg, raw, data, directory, extra={"ablation": what, "variant": name})
-            record = append_record(record, results_root)
-            atomic_write_text(saved, json.dumps(record, indent=1, sort_keys=True))
-            records.append(record)
+            scored = train_and_score(cfg, raw, data, directory, splits=splits, map_dir=map_dir, val_raw=val_raw,
+                                     extra={"ablation": what, "variant": name})  # fmt: skip
+            for path, record in zip(saved, scored, strict=True):
+                record = append_record(record, results_root)
+                atomic_write_text(path, json.dumps(record, indent=1, sort_keys=True))
+                records.append(record)
             if report:
                 primary = get_dataset(dataset).spec.primary_metric
-                report(f"{what}/{name}/s{seed}: {primary} {record['metrics'].get(primary, float('nan')):.4f}")
+                got = [f"{r['split']} {primary} {r['metrics'].get(primary, float('nan')):.4f}" for r in scored]
+                report(f"{what}/{name}/s{seed}: {', '.join(got)}")
     return records
+
+
+def record_path(directory: Path, split: str) -> Path:
+    """Where a run's record of ``split`` is kept: ``record.json`` for the validation split, else
+    ``record.<split>.json``."""
+    return directory / ("record.json" if split == "val" else f"record.{split}.json")
 
 
 # ----------------------------------------------------------------------------------------------------------------
 # Tables and figure data
 
 
-def ablation_rows(records: list[dict[str, Any]], what: str) -> dict[str, dict[str, list[float]]]:
-    """variant -> metric -> values over seeds (the newest validation record per variant and seed), in
-    :data:`ABLATIONS`' order; variants without records are left out."""
+def ablation_rows(records: list[dict[str, Any]], what: str, split: str = "val") -> dict[str, dict[str, list[float]]]:
+    """variant -> metric -> values over seeds, in :data:`ABLATIONS`' order; variants without records are left out.
+
+    The records are ``what``'s of ``split`` (``val`` by default: a run's test rows are the paper tables) on the data
+    of the newest of them (an ablation on other data is another table), the newest per variant and seed.
+    """
+    mine = [r for r in records if r.get("ablation") == what and r.get("split") == split]
+    if not mine:
+        return {}
+    data = data_identity(mine[-1])
     newest: dict[tuple[str, Any], dict[str, Any]] = {}
-    for r in records:
-        if r.get("ablation") == what and r.get("split") == "val":  # the test rows of a run are the paper tables
+    for r in mine:
+        if data_identity(r) == data:
             newest[(r.get("variant"), r.get("seed"))] = r
     rows: dict[str, dict[str, list[float]]] = {}
     for name in ABLATIONS.get(what, {}):
         for (variant, _), r in sorted(newest.items(), key=lambda kv: str(kv[0][1])):
             if variant != name:
                 continue
-            for metric, v in r.get("metrics", {}).items():
+            values = r.get("metrics", {}) | {TRAIN_SECONDS: r.get(TRAIN_SECONDS)}
+            for metric, v in values.items():
                 if isinstance(v, (int, float)) and not (isinstance(v, float) and math.isnan(v)):
                     rows.setdefault(name, {}).setdefault(metric, []).append(float(v))
     return rows
+
+
+#: The record field with a run's training time (s); :func:`ablation_rows` gathers it beside the metrics.
+TRAIN_SECONDS: Final[str] = "train_seconds"
 
 
 #: Columns of the ablation tables, the first pair the records have: the leaderboard's weighted pair (ApolloScape),
@@ -209,10 +238,10 @@ def _metric_pair(rows: dict[str, dict[str, list[float]]]) -> tuple[str, str]:
     return next((p for p in METRIC_PAIRS if set(p) <= have), ABLATION_METRICS)  # type: ignore[return-value]
 
 
-def ablation_table(dataset: str, what: str, records: list[dict[str, Any]]) -> Table | None:
-    """The ablation's table (mean ± std over seeds, the paper's values beside where it has them), or None without
-    records."""
-    rows = ablation_rows(records, what)
+def ablation_table(dataset: str, what: str, records: list[dict[str, Any]], split: str = "val") -> Table | None:
+    """The ablation's table on ``split`` (mean ± std over seeds, the paper's values beside where it has them, and
+    each row's training seconds), or None without records."""
+    rows = ablation_rows(records, what, split)
     if not rows:
         return None
     published = get_dataset(dataset).published_ablations.get(what, {})
@@ -223,13 +252,15 @@ def ablation_table(dataset: str, what: str, records: list[dict[str, Any]]) -> Ta
         "models": "Other trained rows",
     }
     pair = _metric_pair(rows)
-    t = Table(title=f"{titles.get(what, what)} ({dataset}, validation split, top-1, mean ± std over seeds)")
+    where = {"val": "validation split", HELDOUT: "the separate validation source"}.get(split, f"{split} split")
+    t = Table(title=f"{titles.get(what, what)} ({dataset}, {where}, top-1, mean ± std over seeds)")
     t.add_column("variant")
     t.add_column("seeds", justify="right")
     for metric in pair:
         t.add_column(metric.upper(), justify="right")
         if published:
             t.add_column(f"paper {metric.upper()}", justify="right")
+    t.add_column("train s per run", justify="right")
     for name, variant in ABLATIONS[what].items():
         if name not in rows:
             continue
@@ -239,19 +270,25 @@ def ablation_table(dataset: str, what: str, records: list[dict[str, Any]]) -> Ta
             cells.append(fmt(SeedMean(values)) if values else "-")
             if published:
                 cells.append(fmt(published.get(name, {}).get(metric)))
+        seconds = rows[name].get(TRAIN_SECONDS)
+        cells.append(f"{min(seconds):.0f}-{max(seconds):.0f}" if seconds else "-")
         t.add_row(*cells)
     return t
 
 
-def refinement_curve(records: list[dict[str, Any]], metric: str = "ade") -> list[tuple[int, float, float, int]]:
-    """Fig. 6's data: (iterations, mean, std, seeds) of ``metric`` for each iteration count with records."""
-    rows = ablation_rows(records, "iterations")
+def refinement_curve(
+    records: list[dict[str, Any]], metric: str = "ade", split: str = "val"
+) -> list[tuple[int, float, float, int]]:
+    """Fig. 6's data: (iterations, mean, std, seeds) of ``metric`` on ``split`` for each iteration count with
+    records."""
+    rows = ablation_rows(records, "iterations", split)
     pooled = {int(n): SeedMean(v[metric]) for n, v in rows.items() if v.get(metric)}
     return [(n, float(m), m.std, m.n) for n, m in pooled.items()]
 
 
-def plot_refinement(records: list[dict[str, Any]], out: Path, dataset: str) -> Path:
-    """Fig. 6: top-1 ADE and FDE against the number of iterations, the mean over seeds with a ±1 std band.
+def plot_refinement(records: list[dict[str, Any]], out: Path, dataset: str, split: str = "val") -> Path:
+    """Fig. 6: top-1 ADE and FDE on ``split`` against the number of iterations, the mean over seeds with a ±1 std
+    band.
 
     Raises:
         ValueError: no iteration records.
@@ -263,10 +300,10 @@ def plot_refinement(records: list[dict[str, Any]], out: Path, dataset: str) -> P
 
     from ust_bench.atomic import atomic_open
 
-    curves = {m: refinement_curve(records, m) for m in ABLATION_METRICS}
+    curves = {m: refinement_curve(records, m, split) for m in ABLATION_METRICS}
     if not curves["ade"]:
-        raise ValueError(f"no refinement-iteration records for {dataset}: run `ust-bench ablate {dataset} --what "
-                         "iterations` first")  # fmt: skip
+        raise ValueError(f"no {split} refinement-iteration records for {dataset}: run `ust-bench ablate {dataset} "
+                         "--what iterations` first")  # fmt: skip
     fig, axes = plt.subplots(1, len(ABLATION_METRICS), figsize=(7.0, 3.0), dpi=100)
     for ax, metric in zip(axes, ABLATION_METRICS, strict=True):
         pts = curves[metric]
@@ -281,7 +318,8 @@ def plot_refinement(records: list[dict[str, Any]], out: Path, dataset: str) -> P
         ax.set_ylabel(f"top-1 {metric.upper()} (m)")
         ax.grid(alpha=0.3)
     seeds = max(p[3] for p in curves["ade"])
-    fig.suptitle(f"{dataset} validation: refinement iterations (mean ± std over {seeds} seeds)", fontsize=9)
+    where = {"val": "validation", HELDOUT: "separate validation source"}.get(split, split)
+    fig.suptitle(f"{dataset} {where}: refinement iterations (mean ± std over {seeds} seeds)", fontsize=9)
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
     with atomic_open(out, "wb") as fh:

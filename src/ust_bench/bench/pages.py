@@ -5,11 +5,13 @@
 ``submissions/<name>/``), with machine paths replaced by ``$UST_BENCH_HOME`` and ``$UST_BENCH_DATA``.
 ``ust-bench pages`` regenerates every block of README.md and docs/results.md that stands between
 
-    <!-- BEGIN ust-bench pages: DATASET [split=SPLIT] [model~TEXT] -->
+    <!-- BEGIN ust-bench pages: DATASET [split=SPLIT] [model~TEXT] [ablation=WHAT | robustness [metric=NAME]] -->
     <!-- END ust-bench pages -->
 
-from those records (the dataset's paper table, rendered as markdown by the same code as ``ust-bench table``), so no
+from those records (the dataset's paper table; with ``ablation=`` that ablation's table; with ``robustness`` the
+robustness curves of ``records/robustness/``; rendered as markdown by the same code as ``ust-bench table``), so no
 figure in such a block is typed by hand; a test regenerates the pages and fails when a committed page differs.
+``publish --robustness`` copies robustness records (``results/robustness/``) into ``records/robustness/``.
 """
 
 from __future__ import annotations
@@ -25,6 +27,8 @@ from ust_bench.atomic import atomic_write_text
 
 #: The committed records folder, relative to the repository root.
 RECORDS_DIR: Final[Path] = Path("docs") / "records"
+#: The robustness records' folder inside the records folder (as ``robustness/`` is inside the results root).
+ROBUSTNESS: Final[str] = "robustness"
 #: The pages with generated blocks, relative to the repository root.
 PAGES: Final[tuple[Path, ...]] = (Path("README.md"), Path("docs") / "results.md")
 BEGIN: Final[str] = "<!-- BEGIN ust-bench pages:"
@@ -34,17 +38,24 @@ _BLOCK = re.compile(re.escape(BEGIN) + r"(?P<spec>[^>]*)-->\n(?P<body>.*?)" + re
 
 @dataclass(frozen=True)
 class BlockSpec:
-    """What one generated block shows: a dataset's paper table over the records that match.
+    """What one generated block shows: a dataset's paper table over the records that match, or one ablation's.
 
     Attributes:
         dataset: registry name.
-        split: only records of this split (None: all).
+        split: only records of this split (None: all; an ablation's table: ``val``).
         model: only records whose model name contains this text (None: all).
+        ablation: an ablation (a key of ``bench.ablate.ABLATIONS``): its table instead of the paper's.
+        robustness: the robustness curves (``ust-bench robustness``'s records, in ``robustness/`` of the records
+            folder) instead of the paper's table.
+        metric: the robustness table's metric (None: the dataset's primary).
     """
 
     dataset: str
     split: str | None = None
     model: str | None = None
+    ablation: str | None = None
+    robustness: bool = False
+    metric: str | None = None
 
     @classmethod
     def parse(cls, text: str) -> BlockSpec:
@@ -56,15 +67,25 @@ class BlockSpec:
         words = text.split()
         if not words:
             raise ValueError("a generated block names no dataset")
-        split = model = None
+        split = model = ablation = metric = None
+        robustness = False
         for w in words[1:]:
             if w.startswith("split="):
                 split = w[len("split=") :]
             elif w.startswith("model~"):
                 model = w[len("model~") :].replace("_", " ")
+            elif w.startswith("ablation="):
+                ablation = w[len("ablation=") :]
+            elif w == "robustness":
+                robustness = True
+            elif w.startswith("metric="):
+                metric = w[len("metric=") :]
             else:
-                raise ValueError(f"unknown term {w!r} in a generated block (split=SPLIT, model~TEXT)")
-        return cls(words[0], split, model)
+                raise ValueError(
+                    f"unknown term {w!r} in a generated block "
+                    "(split=SPLIT, model~TEXT, ablation=WHAT, robustness, metric=NAME)"
+                )
+        return cls(words[0], split, model, ablation, robustness, metric)
 
     def select(self, records: list[dict[str, Any]]) -> list[dict[str, Any]]:
         return [
@@ -82,11 +103,26 @@ def render_block(spec: BlockSpec, records_dir: Path) -> str:
     from ust_bench.datasets import get_dataset
 
     entry = get_dataset(spec.dataset)
-    if entry.leaderboard is None:
-        raise ValueError(f"{spec.dataset} has no paper table")
-    chosen = spec.select(read_records(spec.dataset, records_dir))
-    table = to_markdown(paper_table(entry.leaderboard.table, chosen))
     where = f"`{RECORDS_DIR.as_posix()}/{spec.dataset}.jsonl`"
+    if spec.robustness:
+        from ust_bench.bench.robustness import robustness_table
+
+        chosen = spec.select(read_records(spec.dataset, records_dir / ROBUSTNESS))
+        where = f"`{(RECORDS_DIR / ROBUSTNESS).as_posix()}/{spec.dataset}.jsonl`"
+        table = to_markdown(robustness_table(chosen, metric=spec.metric)) if chosen else "_No records yet._\n"
+    elif spec.ablation is not None:
+        from ust_bench.bench.ablate import ABLATIONS, ablation_table
+
+        if spec.ablation not in ABLATIONS:
+            raise ValueError(f"unknown ablation {spec.ablation!r} in a generated block; valid: {sorted(ABLATIONS)}")
+        chosen = [r for r in spec.select(read_records(spec.dataset, records_dir)) if r.get("ablation") == spec.ablation]
+        found = ablation_table(spec.dataset, spec.ablation, chosen, spec.split or "val")
+        table = to_markdown(found) if found is not None else "_No records yet._\n"
+    else:
+        if entry.leaderboard is None:
+            raise ValueError(f"{spec.dataset} has no paper table")
+        chosen = spec.select(read_records(spec.dataset, records_dir))
+        table = to_markdown(paper_table(entry.leaderboard.table, chosen))
     return f"{table.rstrip()}\n\n_Generated by `ust-bench pages` from {len(chosen)} records in {where}._\n"
 
 
@@ -169,5 +205,7 @@ def publish(
 
 
 def _identity(record: dict[str, Any]) -> tuple[Any, ...]:
-    """What makes a committed record the same measurement: dataset, model, split, checkpoint and date."""
-    return tuple(record.get(k) for k in ("dataset", "model", "split", "checkpoint", "date"))
+    """What makes a committed record the same measurement: dataset, model, split, checkpoint and date, and a
+    robustness record's perturbation, level and seed."""
+    keys = ("dataset", "model", "split", "checkpoint", "date", "perturbation", "level", "perturb_seed")
+    return tuple(record.get(k) for k in keys)

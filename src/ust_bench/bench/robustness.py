@@ -28,6 +28,7 @@ import numpy as np
 import pyarrow as pa
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from rich.table import Table
 from torch.utils.data import DataLoader, Dataset
 
 from ust_bench import paths
@@ -271,8 +272,8 @@ def plot_robustness(
     """Draw a metric against the perturbation level, one line per model, one panel per perturbation; write a PNG.
 
     Args:
-        records: robustness records of one dataset (from :func:`run_robustness` or the records file); where several
-            share (model, perturbation, level), the last one is drawn.
+        records: robustness records of one dataset (from :func:`run_robustness` or the records file), one line per
+            run (:func:`run_names`); where several share (run, perturbation, level), the last one is drawn.
         out: the PNG path (parent directories are created; the write is atomic).
         metric: a metric key of the records (default: the dataset's primary metric, e.g. ApolloScape's WSADE).
         title: figure title (default: dataset, split and metric).
@@ -289,11 +290,11 @@ def plot_robustness(
     if len(datasets) != 1:
         raise ValueError(f"give the robustness records of one dataset, got datasets {datasets}")
     metric = metric or get_dataset(datasets[0]).spec.primary_metric
-    curves: dict[str, dict[str, dict[float, float]]] = {}  # perturbation -> model -> level -> value
-    for r in records:
+    curves: dict[str, dict[str, dict[float, float]]] = {}  # perturbation -> run -> level -> value
+    for r, name in zip(records, run_names(records), strict=True):
         value = r.get("metrics", {}).get(metric)
         if isinstance(value, (int, float)) and not isinstance(value, bool):
-            curves.setdefault(r["perturbation"], {}).setdefault(r["model"], {})[float(r["level"])] = float(value)
+            curves.setdefault(r["perturbation"], {}).setdefault(name, {})[float(r["level"])] = float(value)
     if not curves:
         raise ValueError(f"no robustness record holds metric {metric!r}")
     kinds = [k for k in PERTURBATIONS if k in curves]
@@ -317,3 +318,53 @@ def plot_robustness(
     with atomic_open(out, "wb") as fh:
         fig.savefig(fh, format="png", dpi=dpi)
     return Path(out)
+
+
+def robustness_table(records: Sequence[dict[str, Any]], *, metric: str | None = None, title: str = "") -> Table:
+    """The curves as a table: one row per run (first-seen order, named by :func:`run_names`), one column per
+    (perturbation, level) scored, drops first; where several records share (run, perturbation, level), the last one
+    is shown.
+
+    Raises:
+        ValueError: no robustness record, records of several datasets, or no record holding ``metric``.
+    """
+    records = [r for r in records if r.get("perturbation") in PERTURBATIONS]
+    datasets = sorted({r["dataset"] for r in records})
+    if len(datasets) != 1:
+        raise ValueError(f"give the robustness records of one dataset, got datasets {datasets}")
+    metric = metric or get_dataset(datasets[0]).spec.primary_metric
+    names = run_names(records)
+    cells: dict[str, dict[tuple[str, float], float]] = {}  # run -> (perturbation, level) -> value
+    for r, name in zip(records, names, strict=True):
+        value = r.get("metrics", {}).get(metric)
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            cells.setdefault(name, {})[(r["perturbation"], float(r["level"]))] = float(value)
+    if not cells:
+        raise ValueError(f"no robustness record holds metric {metric!r}")
+    columns = sorted({c for row in cells.values() for c in row}, key=lambda c: (PERTURBATIONS.index(c[0]), c[1]))
+    splits = "/".join(sorted({str(r.get("split")) for r in records}))
+    table = Table(title=title or f"{datasets[0]} {splits}: {metric} under perturbed histories")
+    table.add_column("model")
+    for kind, level in columns:
+        table.add_column(f"{kind} {level:g}", justify="right")
+    for model, row in cells.items():
+        table.add_row(model, *(f"{row[c]:.3f}" if c in row else "-" for c in columns))
+    return table
+
+
+def run_names(records: Sequence[dict[str, Any]]) -> list[str]:
+    """Each record's row name: its model, and where runs of one model differ, the settings that tell them apart
+    (``UST-displacement (augment_drop=0.3)``), as the paper tables name rows; the perturbation is not a setting."""
+    import json
+
+    from ust_bench.bench.tables import run_label, run_settings
+
+    settings = [{k: v for k, v in run_settings(r).items() if k not in ("perturbation", "level")} for r in records]
+    by_model: dict[str, dict[str, dict[str, Any]]] = {}  # model -> canonical settings -> settings
+    for r, s in zip(records, settings, strict=True):
+        by_model.setdefault(r["model"], {})[json.dumps(s, sort_keys=True, default=str)] = s
+    names = []
+    for r, s in zip(records, settings, strict=True):
+        label = run_label(s, list(by_model[r["model"]].values()))
+        names.append(f"{r['model']} ({label})" if label else r["model"])
+    return names

@@ -391,35 +391,40 @@ def train_and_score(
     data: Path | None,
     run_dir: Path,
     *,
-    split: str = "val",
+    splits: tuple[str, ...] = ("val",),
     map_dir: Path | None = None,
+    val_raw: list[Path] | None = None,
     record: bool = False,
     extra: dict[str, Any] | None = None,
     prepare: Prepare = prepare_only,
     note: Note = _silent,
-) -> dict[str, Any]:
-    """Train one run (a finished one reused, an interrupted one resumed) and score its best checkpoint on
-    ``split``; returns the result record (appended only when ``record``), with the run's seed, epochs, training
-    seconds and machine."""
+) -> list[dict[str, Any]]:
+    """Train one run (a finished one reused, an interrupted one resumed) and score its best checkpoint on each of
+    ``splits`` (``heldout``: the separate validation source ``val_raw``); returns the result records, one per split
+    in order (appended only when ``record``), each with the run's seed, epochs, training seconds and machine."""
     from ust_bench.bench.records import cpu_model
 
     result, cfg, dm = fit(cfg, raw, data, out=run_dir, map_dir=map_dir, resume=None, progress=False,
-                          prepare=prepare, note=note)  # fmt: skip
+                          prepare=prepare, note=note, val_raw=val_raw)  # fmt: skip
     raw_list = [raw] if isinstance(raw, Path) else raw
-    scored = score(
-        resolve_eval(cfg.dataset, split=split, record=record),
-        checkpoint=result.best,
-        raw=raw_list,
-        data=data,
-        map_dir=map_dir,
-        prepare=prepare,
-        reuse=dm,
-        extra={
-            "seed": cfg.seed,
-            "epochs": cfg.epochs,
-            "train_seconds": round(result.seconds, 1),
-            "machine": cpu_model(),
-            **dict(extra or {}),
-        },
-    )
-    return scored.record
+    fields = {
+        "seed": cfg.seed,
+        "epochs": cfg.epochs,
+        "train_seconds": round(result.seconds, 1),
+        "machine": cpu_model(),
+        **dict(extra or {}),
+    }
+    return [
+        score(
+            resolve_eval(cfg.dataset, split=split, record=record),
+            checkpoint=result.best,
+            raw=raw_list,
+            data=data,
+            map_dir=map_dir,
+            prepare=prepare,
+            reuse=dm,
+            extra=fields,
+            val_raw=val_raw,
+        ).record
+        for split in splits
+    ]
