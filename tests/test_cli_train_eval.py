@@ -164,6 +164,23 @@ def test_train_sizes_the_network_from_width_depth_and_hidden(data: dict[str, Pat
     )
 
 
+def test_a_prepared_directory_windowed_otherwise_is_refused(data: dict[str, Path], tmp_path: Path) -> None:
+    """``--data`` gives the windowing of its preparation: a checkpoint trained without context (``--context-range
+    0``) is not scored on a directory prepared with the default 50 m (it would see neighbours it never saw)."""
+    run = tmp_path / "ctrl"
+    ckpt = ok(invoke("train", "apolloscape", "--raw", data["apollo"], "--out", run, "--context-range", 0, *TRAIN_QUICK))
+    ckpt = ckpt.stdout.strip().splitlines()[-1]
+    prepared = apollo_dm(data).resolve_dir()
+    for command in (("eval",), ("robustness", "--drops", "0", "--jitters", "")):
+        res = invoke(command[0], "apolloscape", "--checkpoint", ckpt, "--data", prepared, *command[1:])
+        assert res.exit_code == 2 and len(res.output.strip().splitlines()) == 1, res.output
+        assert "context_range=50.0" in squash(res.output) and "needscontext_range=0.0" in squash(res.output)
+    entry = DATASETS["apolloscape"]
+    controlled = apollo_dm(data, params=entry.store.params(entry.spec, 0.0, False)).resolve_dir()
+    got = eval_json("apolloscape", "--checkpoint", ckpt, "--data", controlled)
+    assert got["count"] == samples(apollo_dm(data), "val")
+
+
 def test_final_fit_trains_on_train_and_val_and_keeps_the_last_epoch(data: dict[str, Path], tmp_path: Path) -> None:
     """``--final-fit``: one epoch is every train and val window (its optimiser steps count them), nothing is
     validated, the printed checkpoint is the last epoch, and the wsade class weights count both splits."""

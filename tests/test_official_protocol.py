@@ -149,10 +149,17 @@ def test_train_eval_and_predict_under_the_protocol_with_the_centerline_decoder(
     assert res.exit_code == 0, res.output
     scores = json.loads(res.stdout)
     assert scores["count"] == 3 and np.isfinite(scores["min_fde"])
-    # heldout without its source: one line, exit 2
-    res = runner.invoke(app, ["eval", "argoverse", "--checkpoint", str(ckpt), "--raw", str(sources["forecasting"]),
-                              "--split", "heldout"])  # fmt: skip
-    assert res.exit_code == 2 and "give it with --val-raw" in res.output and len(res.output.strip().splitlines()) == 1
+    # the robustness curves of the same source (its records name it), and heldout without its source: one line, exit 2
+    res = runner.invoke(app, ["robustness", "argoverse", "--checkpoint", str(ckpt), *data, "--split", "heldout",
+                              "--drops", "0,0.5", "--jitters", "", "--json", "--no-record"])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    curves = json.loads(res.stdout)["drop"]
+    assert curves["0"]["count"] == curves["0.5"]["count"] == 3
+    assert curves["0"]["min_fde"] == pytest.approx(scores["min_fde"], rel=1e-6)
+    for command in ("eval", "robustness"):
+        res = runner.invoke(app, [command, "argoverse", "--checkpoint", str(ckpt), "--raw", str(sources["forecasting"]),
+                                  "--split", "heldout"])  # fmt: skip
+        assert res.exit_code == 2 and "with --val-raw" in res.output and len(res.output.strip().splitlines()) == 1
     out = tmp_path / "sub"
     res = runner.invoke(app, ["predict", "argoverse", "--checkpoint", str(ckpt), "--raw", str(sources["tnt_val"]),
                               "--map-dir", str(sources["maps"]), "--out", str(out)])  # fmt: skip

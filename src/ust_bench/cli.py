@@ -623,6 +623,7 @@ def robustness_cmd(
     record: Annotated[bool, typer.Option(help="append the records under results/robustness/")] = True,
     gt: GtOpt = None,
     considered: ConsideredOpt = None,
+    val_raw: ValRawOpt = None,
 ) -> None:
     """Score a model on the same samples with missing (--drops) and time-jittered (--jitters) history observations.
 
@@ -630,7 +631,7 @@ def robustness_cmd(
     draws every model recorded there for the same split, data and seed (this run's records only with
     ``--no-record``).
     """
-    from ust_bench.bench.records import data_label, shape_metrics
+    from ust_bench.bench.records import shape_metrics
     from ust_bench.bench.robustness import plot_robustness, robustness_records, run_robustness
 
     if (checkpoint is None) == (baseline is None):
@@ -676,13 +677,14 @@ def robustness_cmd(
             record=record,
             on_level=progress,
             prepare=None if as_json else prepare_with_progress,
+            val_raw=val_raw,
             **levels,
         )
         if figure is not None:
             drawn = records
             if record:  # every model scored on the same samples
                 drawn = robustness_records(
-                    dataset.value, split=records[0]["split"], data=data_label(raw, data), perturb_seed=seed
+                    dataset.value, split=records[0]["split"], data=records[0]["data"], perturb_seed=seed
                 )
             path = plot_robustness(drawn, figure, metric=shown)
             console.print(f"figure written to {path}")

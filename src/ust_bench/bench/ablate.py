@@ -4,9 +4,11 @@ tables (``models``: the LSTM baseline and the variety decoder) under the same re
 
 Every variant is trained with the dataset's recipe (:attr:`~ust_bench.data.entry.DatasetEntry.recipe`), one run per
 seed under ``<out>/<what>/<variant>/s<seed>/``, and its best-on-validation checkpoint is scored once on the
-validation split (the paper reports its ablations on the Argoverse validation set). The run's result record is
-written beside it (``record.json``) and appended to ``results/<dataset>.jsonl``; a run with a record is skipped, an
-interrupted one resumes from its last checkpoint, so the whole ablation is resumable.
+validation split (the paper reports its ablations on the Argoverse validation set), and under the official protocol
+(``val_raw``: a separate validation source) once more on that source, the ``heldout`` split whose rows are reported.
+The run's result records are written beside it (``record.json``, ``record.heldout.json``) and appended to
+``results/<dataset>.jsonl``; a run with its records is skipped, an interrupted one resumes from its last checkpoint,
+so the whole ablation is resumable.
 
 Clean variants (docs/model.md): the feature variants all decode from the context alone, without the decoder's
 last-state input and with the displacement output, so that no input but the points carries time or velocity, and

@@ -26,6 +26,7 @@ from typing import Any, Final
 
 import numpy as np
 import pyarrow as pa
+import torch
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from rich.table import Table
@@ -37,6 +38,7 @@ from ust_bench.data.batch import Batch
 from ust_bench.data.dataset import PointSetDataset, gather_batch, identity_collate
 from ust_bench.data.perturb import drop_observations, jitter_timestamps, select_samples
 from ust_bench.data.shards import SplitArrays
+from ust_bench.data.spec import HELDOUT
 from ust_bench.datasets import get_dataset
 
 #: Drop rates scored by default: from none to every other observation missing.
@@ -114,7 +116,11 @@ class PerturbedDataset(Dataset):
     def __getitems__(self, indices: Sequence[int]) -> Batch:
         idx = np.asarray(indices, dtype=np.int64)  # [B]
         own = self.transform(select_samples(self.base.data, idx), idx)
-        return gather_batch(own, np.arange(len(idx)), idx, None)
+        batch = gather_batch(own, np.arange(len(idx)), idx, None)
+        keys = self.base.noise_keys()  # a stochastic decoder draws each sample's evaluation noise as eval does
+        if keys is not None:
+            batch.noise_key = torch.from_numpy(keys[idx])
+        return batch
 
 
 def _point_sets(ds: Dataset, dataset: str) -> PointSetDataset:
@@ -144,6 +150,7 @@ def run_robustness(
     root: Path | None = None,
     on_level: Callable[[dict[str, Any]], None] | None = None,
     prepare: Callable[[Any], Any] | None = None,
+    val_raw: list[Path] | None = None,
 ) -> list[dict[str, Any]]:
     """Score one model on the same samples at every drop rate and every jitter level.
 
@@ -168,6 +175,7 @@ def run_robustness(
         root: the records' directory (default :func:`robustness_root`).
         on_level: called with each record as soon as it is made (progress display).
         prepare: called with the datamodule to prepare ``raw`` (the CLI's progress bar); default ``prepare_data``.
+        val_raw: a separate validation source beside ``raw`` (the official protocol): ``split="heldout"`` scores it.
 
     Returns:
         One record per (perturbation, level): drops first, then jitters, each in the order given.
@@ -185,10 +193,16 @@ def run_robustness(
         raise ValueError("give exactly one of raw or data")
     if gt is not None and raw is None:
         raise ValueError("gt scores the test input: give it as raw")
+    if gt is not None and val_raw:
+        raise ValueError("gt scores the test input in raw: it takes no val_raw")
+    if split == HELDOUT and raw is not None and not val_raw:
+        raise ValueError(f"split {HELDOUT!r} scores a separate validation source: give it with --val-raw")
     spec = get_dataset(dataset).spec
     levels = [("drop", float(x)) for x in drops] + [("jitter", float(x)) for x in jitters]
     transforms = [perturbation(kind, level, seed, spec.dt) for kind, level in levels]  # checks every level first
-    model, name, info, dm = predictor_with_data(dataset, checkpoint, baseline, raw, data, map_dir, fold)
+    model, name, info, dm = predictor_with_data(
+        dataset, checkpoint, baseline, raw, data, map_dir, fold, val_raw=val_raw
+    )
     names = list(metrics) if metrics else list(spec.metrics)
     if gt is not None:
         if hasattr(model, "fit"):
@@ -208,6 +222,10 @@ def run_robustness(
         if hasattr(model, "fit"):  # nearest neighbour: fitted once, on the unperturbed training split
             model.fit(dm.loader("train", batch_size=batch_size))
         label = split_label(dm.fold, split)
+    data_text, short = data_label(raw, data), short_label(raw, data)
+    if val_raw:  # as eval names the data: the training sources with the validation source apart
+        data_text = f"{data_text}; --val-raw {data_label(val_raw, None)}"
+        short = short_label(val_raw, None) if split == HELDOUT else short
     records = []
     for (kind, level), transform in zip(levels, transforms, strict=True):
         ds = PerturbedDataset(base, transform)
@@ -221,8 +239,8 @@ def run_robustness(
             dataset,
             name,
             label,
-            data_label(raw, data),
-            short_label(raw, data),
+            data_text,
+            short,
             values,
             count,
             info,

@@ -283,7 +283,10 @@ class PointSetDataModule(L.LightningDataModule):
         directory = self.resolve_dir()
         if not (directory / MANIFEST).is_file():
             raise FileNotFoundError(f"{directory}: not a prepared dataset (no {MANIFEST}); run prepare first")
-        self.manifest = json.loads((directory / MANIFEST).read_text())
+        manifest = json.loads((directory / MANIFEST).read_text())
+        if self.data_dir is not None:  # prepared elsewhere: its windowing must be this datamodule's
+            self.entry.store.check_prepared(directory, manifest, self.params)
+        self.manifest = manifest
         self._dir = directory
 
     # --- datasets ---------------------------------------------------------------------------------------

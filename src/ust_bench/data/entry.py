@@ -167,6 +167,15 @@ class PreparedStore(ABC):
     ) -> Dataset:
         """The prepared splits ``names`` of ``directory`` as one torch Dataset (batches from ``__getitems__``)."""
 
+    def check_prepared(self, directory: Path, manifest: dict[str, Any], params: WindowingParams) -> None:
+        """Refuse a given prepared directory windowed otherwise than ``params`` (a checkpoint's windowing); default:
+        nothing to check (a store that cuts point sets per batch windows at load time).
+
+        Raises:
+            ValueError: the directory's windowing differs, naming the setting and both values.
+        """
+        return None
+
     def prediction_params(self, params: WindowingParams) -> WindowingParams:
         """The parameters that window raw *input* files (targets without a future kept); default: unchanged."""
         return params

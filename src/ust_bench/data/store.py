@@ -14,6 +14,10 @@ from typing import Any
 from ust_bench.data.entry import Prepared, PreparedStore, Progress, Reader, WindowingParams
 from ust_bench.data.spec import DatasetSpec
 
+#: The windowing settings a checkpoint records (``bench.runner.recorded_windowing``), which a prepared directory
+#: must share with the model scored on it.
+WINDOWING_FIELDS: tuple[str, ...] = ("context_range", "align_heading", "max_neighbours")
+
 
 class PointSetStore(PreparedStore):
     """Parquet point-set shards (``data/shards.py``), windowed with :class:`~ust_bench.data.windows.WindowParams`."""
@@ -38,6 +42,18 @@ class PointSetStore(PreparedStore):
 
     def default_context(self, spec: DatasetSpec) -> float:
         return float(spec.context_range)
+
+    def check_prepared(self, directory: Path, manifest: dict[str, Any], params: WindowingParams) -> None:
+        recorded = manifest.get("params")
+        if recorded is None:
+            return
+        for name in WINDOWING_FIELDS:
+            have, want = recorded.get(name), getattr(params, name)  # max_neighbours is left out when None
+            if have != want:
+                raise ValueError(
+                    f"{directory}: prepared with {name}={have!r}, but the model needs {name}={want!r} (its training "
+                    "windowing): give the raw files (--raw) so that they are windowed alike"
+                )
 
     def directory(
         self,

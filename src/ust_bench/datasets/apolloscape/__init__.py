@@ -35,7 +35,7 @@ ENTRY = DatasetEntry(
         render_scores=Lazy(_BOARD, "render_scores"),
     ),
     display="ApolloScape trajectory: 2 Hz, 3 s observed, 3 s predicted, typed agents (Table I)",
-    # chosen on the validation files (docs/results.md, "Choosing the final recipe"): the paper's 50 epochs with a
+    # chosen on the validation files (CHANGELOG.md, 2026-12-20 and 2026-12-21): the paper's 50 epochs with a
     # cosine schedule (validation WSADE 1.312 against 1.387 after 20); the residual output (the train default) is
     # kept, and the paper's pedestrian loss weighting (--type-weights wsade) is not (1.394 after 20)
     recipe={"epochs": 50, "schedule": "cosine", "dec_output": "residual"},

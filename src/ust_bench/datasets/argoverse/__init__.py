@@ -62,8 +62,9 @@ ENTRY = DatasetEntry(
     leaderboard=_LEADERBOARD,
     maps=Maps(needs_dir=True, map_path=_av1_map_path, hook=_HOOK),
     display="Argoverse 1 forecasting: 10 Hz, 2 s observed, 3 s predicted, the AGENT track (Table II)",
-    # chosen on the validation split of the real sequences (docs/results.md): the residual output adds corrections
-    # to the last two-point velocity, which inherits AV1's timestamp jitter, and loses to the displacement output
+    # chosen on the validation split of the real sequences (CHANGELOG.md): the residual output adds corrections to
+    # the last two-point velocity, which inherits AV1's timestamp jitter, and loses to the displacement output; no
+    # context lever beat it on the official protocol's carve (docs/results.md)
     recipe={"epochs": 20, "schedule": "cosine", "dec_output": "displacement"},
     # paper Table IV (input features; top-1 on the Argoverse validation set, 3 s); Fig. 6 gives no numbers
     published_ablations={
