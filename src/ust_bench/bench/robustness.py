@@ -303,18 +303,11 @@ def plot_robustness(
     Raises:
         ValueError: no robustness record, records of several datasets, or no record holding ``metric``.
     """
-    records = [r for r in records if r.get("perturbation") in PERTURBATIONS]
-    datasets = sorted({r["dataset"] for r in records})
-    if len(datasets) != 1:
-        raise ValueError(f"give the robustness records of one dataset, got datasets {datasets}")
-    metric = metric or get_dataset(datasets[0]).spec.primary_metric
+    records, dataset, metric, values = _run_values(records, metric)
     curves: dict[str, dict[str, dict[float, float]]] = {}  # perturbation -> run -> level -> value
-    for r, name in zip(records, run_names(records), strict=True):
-        value = r.get("metrics", {}).get(metric)
-        if isinstance(value, (int, float)) and not isinstance(value, bool):
-            curves.setdefault(r["perturbation"], {}).setdefault(name, {})[float(r["level"])] = float(value)
-    if not curves:
-        raise ValueError(f"no robustness record holds metric {metric!r}")
+    for name, row in values.items():
+        for (kind, level), value in row.items():
+            curves.setdefault(kind, {}).setdefault(name, {})[level] = value
     kinds = [k for k in PERTURBATIONS if k in curves]
     fig = Figure(figsize=(5.2 * len(kinds), 4.2), dpi=dpi)
     FigureCanvasAgg(fig)
@@ -331,7 +324,7 @@ def plot_robustness(
         ax.legend(fontsize=8, framealpha=0.9, loc="best")
     axes[0].set_ylabel(metric)
     splits = sorted({str(r.get("split")) for r in records})
-    fig.suptitle(title or f"{datasets[0]} {'/'.join(splits)}: {metric} under perturbed histories", fontsize=10)
+    fig.suptitle(title or f"{dataset} {'/'.join(splits)}: {metric} under perturbed histories", fontsize=10)
     fig.tight_layout()
     with atomic_open(out, "wb") as fh:
         fig.savefig(fh, format="png", dpi=dpi)
@@ -346,28 +339,40 @@ def robustness_table(records: Sequence[dict[str, Any]], *, metric: str | None = 
     Raises:
         ValueError: no robustness record, records of several datasets, or no record holding ``metric``.
     """
-    records = [r for r in records if r.get("perturbation") in PERTURBATIONS]
-    datasets = sorted({r["dataset"] for r in records})
-    if len(datasets) != 1:
-        raise ValueError(f"give the robustness records of one dataset, got datasets {datasets}")
-    metric = metric or get_dataset(datasets[0]).spec.primary_metric
-    names = run_names(records)
-    cells: dict[str, dict[tuple[str, float], float]] = {}  # run -> (perturbation, level) -> value
-    for r, name in zip(records, names, strict=True):
-        value = r.get("metrics", {}).get(metric)
-        if isinstance(value, (int, float)) and not isinstance(value, bool):
-            cells.setdefault(name, {})[(r["perturbation"], float(r["level"]))] = float(value)
-    if not cells:
-        raise ValueError(f"no robustness record holds metric {metric!r}")
+    records, dataset, metric, cells = _run_values(records, metric)
     columns = sorted({c for row in cells.values() for c in row}, key=lambda c: (PERTURBATIONS.index(c[0]), c[1]))
     splits = "/".join(sorted({str(r.get("split")) for r in records}))
-    table = Table(title=title or f"{datasets[0]} {splits}: {metric} under perturbed histories")
+    table = Table(title=title or f"{dataset} {splits}: {metric} under perturbed histories")
     table.add_column("model")
     for kind, level in columns:
         table.add_column(f"{kind} {level:g}", justify="right")
     for model, row in cells.items():
         table.add_row(model, *(f"{row[c]:.3f}" if c in row else "-" for c in columns))
     return table
+
+
+def _run_values(
+    records: Sequence[dict[str, Any]], metric: str | None
+) -> tuple[list[dict[str, Any]], str, str, dict[str, dict[tuple[str, float], float]]]:
+    """(the robustness records, their dataset, the metric: ``metric`` or the dataset's primary, run name ->
+    (perturbation, level) -> value; the last record of each wins).
+
+    Raises:
+        ValueError: no robustness record, records of several datasets, or no record holding ``metric``.
+    """
+    records = [r for r in records if r.get("perturbation") in PERTURBATIONS]
+    datasets = sorted({r["dataset"] for r in records})
+    if len(datasets) != 1:
+        raise ValueError(f"give the robustness records of one dataset, got datasets {datasets}")
+    metric = metric or get_dataset(datasets[0]).spec.primary_metric
+    values: dict[str, dict[tuple[str, float], float]] = {}
+    for r, name in zip(records, run_names(records), strict=True):
+        value = r.get("metrics", {}).get(metric)
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            values.setdefault(name, {})[(r["perturbation"], float(r["level"]))] = float(value)
+    if not values:
+        raise ValueError(f"no robustness record holds metric {metric!r}")
+    return records, datasets[0], metric, values
 
 
 def run_names(records: Sequence[dict[str, Any]]) -> list[str]:
