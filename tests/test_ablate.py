@@ -165,6 +165,33 @@ def test_reproduce_writes_results_and_resumes(av1_release: Path, tmp_path: Path)
         reproduce(out, budget=budget, data_root=tmp_path / "empty")
 
 
+def test_reproduce_follows_the_official_protocol_where_the_release_has_its_parts(
+    av1_release: Path, tmp_path: Path
+) -> None:
+    """With a validation archive where the official one lies (``tnt_val.tar.xz``), every run and baseline is also
+    scored on it (split ``heldout``); results.md tables both splits and names the data options."""
+    from ust_bench.bench.reproduce import Budget, reproduce
+    from ust_bench.datasets.argoverse.synthetic import write_argoverse
+
+    val_dir, _ = write_argoverse(tmp_path / "src" / "tnt_val", n_sequences=6, seed=5)
+    pack(val_dir, av1_release / "argoverse1" / "tnt_val.tar.xz")
+    budget = Budget(
+        seeds=(0,), epochs=1, limit_train_batches=2, groups=("iterations",), variants={"iterations": ("1",)}
+    )
+    out = tmp_path / "repro"
+    text = reproduce(out, budget=budget, data_root=av1_release, report=lambda _: None).read_text()
+    records = [json.loads(x) for x in (out / "results" / "argoverse.jsonl").read_text().splitlines()]
+    assert sorted((r["model"], r["split"]) for r in records if r.get("ablation") is None) == [
+        ("CV", "heldout"), ("CV", "val"), ("CV (mean velocity)", "heldout"), ("CV (mean velocity)", "val")
+    ]  # fmt: skip
+    heldout = [r for r in records if r.get("ablation") == "iterations" and r["split"] == "heldout"]
+    assert len(heldout) == 1 and heldout[0]["count"] == 6
+    assert "--val-raw <data>/argoverse1/tnt_val.tar.xz" in text and "separate validation source" in text
+    assert (
+        text.count("Fig. 6 - refinement iterations") == 2 and (out / "figures" / "argoverse-refinement.png").is_file()
+    )
+
+
 def test_ablation_table_uses_the_weighted_pair_and_validation_rows_only() -> None:
     recs = [
         {"dataset": "apolloscape", "model": "UST", "split": split, "data": "d", "ablation": "context",

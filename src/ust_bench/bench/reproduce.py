@@ -4,10 +4,11 @@ For every dataset whose entry has a :class:`~ust_bench.data.entry.Reproduction` 
 root (``$UST_BENCH_DATA`` or ``../shared/data``):
 
 1. the parameter-free baselines, on the validation split (and on the official test set where its ground truth is
-   available);
+   available, and on the separate validation source where the release has one: Argoverse 1's ``tnt_val``, the
+   official protocol of docs/results.md);
 2. every trained group (``bench/ablate.py``: the context control, the other trained rows, Table IV, Fig. 6), one
    run per variant and seed with the dataset's recipe, each scored on the validation split (its checkpoint chosen
-   there);
+   there) and on the separate validation source where there is one;
 3. on a dataset with a test set: each trained run of the ``context`` and ``models`` groups scored once on it, with
    the official file scorer (the final rows; the count of test evaluations is written beside them);
 4. ``<out>/results.md``: every table as markdown with the commands, seeds, splits and seconds, and the figures.
@@ -31,6 +32,8 @@ from ust_bench import paths
 from ust_bench.atomic import atomic_write_text
 from ust_bench.bench.ablate import ABLATIONS, DEFAULT_SEEDS, ablation_table, plot_refinement, run_ablation
 from ust_bench.bench.tables import paper_table, to_markdown
+from ust_bench.data.entry import Reproduction
+from ust_bench.data.spec import HELDOUT
 from ust_bench.datasets import DATASETS
 
 
@@ -87,8 +90,50 @@ def _saved(path: Path, make: Callable[[], dict[str, Any]], results: Path) -> dic
     return record
 
 
+@dataclass(frozen=True)
+class Sources:
+    """The data a reproduction of one dataset runs on: what of its :class:`~ust_bench.data.entry.Reproduction` the
+    data root holds.
+
+    Attributes:
+        raw: the training sources (pooled when several).
+        val_raw: the separate validation source (split ``heldout``), or None.
+        map_dir: the lane maps, or None.
+    """
+
+    raw: list[Path]
+    val_raw: list[Path] | None = None
+    map_dir: Path | None = None
+
+    @property
+    def splits(self) -> tuple[str, ...]:
+        """The splits every run and baseline is scored on."""
+        return ("val", HELDOUT) if self.val_raw else ("val",)
+
+    def options(self) -> str:
+        """The data options of ``train``/``eval``/``ablate`` that give these sources (``<data>`` the data root)."""
+        words = [f"--raw {_under(p)}" for p in self.raw]
+        words += [f"--val-raw {_under(p)}" for p in self.val_raw or ()]
+        return " ".join(words + ([f"--map-dir {_under(self.map_dir)}"] if self.map_dir else []))
+
+
+def _under(path: Path) -> str:
+    return f"<data>/{'/'.join(path.parts[-2:])}"
+
+
+def sources(plan: Reproduction, root: Path) -> Sources:
+    """The sources of ``plan`` found under ``root``: the training release, and the optional parts it has."""
+
+    def found(rel: str | None) -> Path | None:
+        return root / rel if rel and (root / rel).exists() else None
+
+    more = [p for p in map(found, plan.more_train) if p is not None]
+    val = found(plan.val)
+    return Sources([root / plan.train, *more], [val] if val else None, found(plan.map_dir))
+
+
 def _baseline_record(
-    out: Path, dataset: str, baseline: str, raw: Path, split: str, test: tuple[Path, Path] | None
+    out: Path, dataset: str, baseline: str, data: Sources, split: str, test: tuple[Path, Path] | None
 ) -> dict[str, Any]:
     from ust_bench.bench.workflow import score
     from ust_bench.config import resolve_eval
@@ -96,7 +141,7 @@ def _baseline_record(
     ecfg = resolve_eval(dataset, split=split, record=False)
     if test is not None:
         return score(ecfg, baseline=baseline, raw=[test[0]], gt=test[1], submissions=out / "submissions").record
-    return score(ecfg, baseline=baseline, raw=[raw]).record
+    return score(ecfg, baseline=baseline, raw=data.raw, map_dir=data.map_dir, val_raw=data.val_raw).record
 
 
 def _test_record(out: Path, dataset: str, train_record: dict[str, Any], test_input: Path, gt: Path) -> dict[str, Any]:
@@ -140,20 +185,22 @@ def reproduce(
     for name in names:
         plan = DATASETS[name].reproduction
         assert plan is not None
-        raw = found[name]
+        data = sources(plan, root)
         test = (root / plan.test_input, root / plan.test_gt) if plan.test_input and plan.test_gt else None
         report(f"[{name}] baselines {', '.join(plan.baselines)}")
         for b in plan.baselines:
             base = out / name / "baselines"
-            _saved(base / f"{b}-val.json", partial(_baseline_record, out, name, b, raw, "val", None), results)
+            for split in data.splits:
+                make = partial(_baseline_record, out, name, b, data, split, None)
+                _saved(base / f"{b}-{split}.json", make, results)
             if test is not None:
-                _saved(base / f"{b}-test.json", partial(_baseline_record, out, name, b, raw, "test", test), results)
+                _saved(base / f"{b}-test.json", partial(_baseline_record, out, name, b, data, "test", test), results)
         for group in [g for g in plan.groups if budget.groups is None or g in budget.groups]:
             report(f"[{name}] {group}: {', '.join(ABLATIONS[group])} x seeds {','.join(map(str, budget.seeds))}")
             records = run_ablation(
                 name,
                 group,
-                raw=raw,
+                raw=data.raw[0] if len(data.raw) == 1 else data.raw,
                 data=None,
                 out=out / name,
                 seeds=budget.seeds,
@@ -163,14 +210,16 @@ def reproduce(
                 report=partial(_prefixed, report, name),
                 variants=budget.variants.get(group),
                 train=budget.train,
+                val_raw=data.val_raw,
+                map_dir=data.map_dir,
             )
             if test is None or group not in TEST_GROUPS:
                 continue
-            for r in records:
+            for r in (r for r in records if r["split"] == "val"):
                 saved = out / name / group / r["variant"] / f"s{r['seed']}" / "test_record.json"
                 rec = _saved(saved, partial(_test_record, out, name, r, *test), results)
                 report(f"[{name}] test {rec['model']} s{rec.get('seed')}: {_primary(name, rec)}")
-    path = write_results(out, names, seconds=time.perf_counter() - t0, budget=budget)
+    path = write_results(out, names, seconds=time.perf_counter() - t0, budget=budget, root=root)
     report(f"wrote {path}")
     return path
 
@@ -186,7 +235,7 @@ def _primary(dataset: str, record: dict[str, Any]) -> str:
     return f"{key} {m[key]:.4f}" if key else "-"
 
 
-def write_results(out: Path, names: list[str], *, seconds: float, budget: Budget) -> Path:
+def write_results(out: Path, names: list[str], *, seconds: float, budget: Budget, root: Path | None = None) -> Path:
     """``<out>/results.md``: each dataset's paper table and ablation tables as markdown, the runs' seconds, the
     commands that make each row, and the refinement figure."""
     from ust_bench.bench.records import cpu_model, read_records
@@ -208,12 +257,21 @@ def write_results(out: Path, names: list[str], *, seconds: float, budget: Budget
         records = read_records(name, results)
         plan = entry.reproduction
         assert plan is not None and entry.leaderboard is not None
-        lines += [f"## {name}", "", f"Training data: `{plan.train}` (the data root's copy of the public release).", ""]
-        lines += [to_markdown(paper_table(entry.leaderboard.table, records)), ""]
-        for what in plan.groups:
-            table = ablation_table(name, what, records)
-            if table is not None:
-                lines += [to_markdown(table), ""]
+        data = sources(plan, root or paths.real_data_root())
+        lines += [f"## {name}", "", f"Data: `{data.options()}` (the data root's copies of the public releases)."]
+        if data.val_raw:
+            lines.append(
+                "Checkpoints are chosen on the validation split carved from the training sources (`val`); the "
+                "separate validation source (`heldout`) is scored once per run, for the reported rows."
+            )
+        lines.append("")
+        for split in data.splits:
+            chosen = records if len(data.splits) == 1 else [r for r in records if r.get("split") == split]
+            lines += [to_markdown(paper_table(entry.leaderboard.table, chosen)), ""]
+            for what in plan.groups:
+                table = ablation_table(name, what, records, split)
+                if table is not None:
+                    lines += [to_markdown(table), ""]
         tests = [r for r in records if r.get("split") == "test"]
         if tests:
             lines += [f"Test-set evaluations made by this reproduction: {len(tests)} (one per final run).", ""]
@@ -226,11 +284,13 @@ def write_results(out: Path, names: list[str], *, seconds: float, budget: Budget
                              f"{r['train_seconds']:.0f} | {r.get('count')} |")  # fmt: skip
             lines.append("")
         if "iterations" in plan.groups and any(r.get("ablation") == "iterations" for r in records):
-            fig = plot_refinement(records, out / "figures" / f"{name}-refinement.png", name)
-            lines += [f"![Fig. 6 on {name}](figures/{fig.name})", ""]
+            split = data.splits[-1]  # the reported split
+            fig = plot_refinement(records, out / "figures" / f"{name}-refinement.png", name, split)
+            lines += [f"![Fig. 6 on {name}, {split}](figures/{fig.name})", ""]
         lines += ["Commands (each row, by hand):", "", "```"]
-        lines += [f"ust-bench eval {name} --baseline {b} --raw <data>/{plan.train} --split val" for b in plan.baselines]
-        lines += [f"ust-bench ablate {name} --what {g} --raw <data>/{plan.train} --seeds "
+        lines += [f"ust-bench eval {name} --baseline {b} {data.options()} --split {split}"
+                  for b in plan.baselines for split in data.splits]  # fmt: skip
+        lines += [f"ust-bench ablate {name} --what {g} {data.options()} --seeds "
                   f"{','.join(map(str, budget.seeds))}" for g in plan.groups]  # fmt: skip
         if plan.test_input and plan.test_gt:
             lines.append(f"ust-bench eval {name} --checkpoint <run>/checkpoints/best.ckpt "

@@ -301,6 +301,11 @@ class Reproduction:
         test_gt: the official test ground truth (scored with the leaderboard's file scorer).
         baselines: the parameter-free baselines scored.
         groups: the ablation groups trained (``bench/ablate.py``: ``context``, ``models``, ``features``, ...).
+        more_train: further training sources, pooled with ``train`` where the data root has them.
+        val: a separate validation source (the official validation split), where the data root has it: every run
+            and baseline is also scored on it (split ``heldout``, the reported rows; checkpoints are still chosen
+            on the validation split carved from the training sources).
+        map_dir: the lane maps, where the data root has them.
     """
 
     train: str
@@ -308,6 +313,9 @@ class Reproduction:
     test_gt: str | None = None
     baselines: tuple[str, ...] = ("cv",)
     groups: tuple[str, ...] = ("context", "models")
+    more_train: tuple[str, ...] = ()
+    val: str | None = None
+    map_dir: str | None = None
 
 
 @dataclass(frozen=True)

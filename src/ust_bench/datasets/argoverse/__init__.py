@@ -75,10 +75,14 @@ ENTRY = DatasetEntry(
         }
     },
     # the 2,927 real sequences of forecasting_3k.tar.gz (docs/datasets.md): no test split, no maps
+    # the official protocol where the release has its parts (docs/results.md), else forecasting_3k alone
     reproduction=Reproduction(
         train="argoverse1/forecasting_3k.tar.gz",
         baselines=("cv_mean", "cv"),
         groups=("context", "models", "features", "iterations"),
+        more_train=("argoverse1/tnt_train.tar.xz",),
+        val="argoverse1/tnt_val.tar.xz",
+        map_dir="argoverse1/map_files_reconstructed",
     ),
 )
 
