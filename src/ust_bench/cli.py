@@ -1082,7 +1082,7 @@ def ablate_cmd(
     """Train and score every variant of an ablation with every seed on the validation split, and on the separate
     validation source too where --val-raw gives one (the reported rows); resumable (a run with its records is
     kept, an interrupted one resumed). Prints the tables; ``table`` shows them too."""
-    from ust_bench.bench.ablate import ablation_table, parse_seeds, run_ablation
+    from ust_bench.bench.ablate import ablation_table, parse_seeds, run_ablation, scored_splits
 
     if (raw is None) == (data is None):
         fail("give exactly one of --raw or --data")
@@ -1104,7 +1104,7 @@ def ablate_cmd(
         )
     except USER_ERRORS as e:
         fail(_message(e))
-    for split in ("val", HELDOUT) if val_raw else ("val",):
+    for split in scored_splits(val_raw):
         table = ablation_table(dataset.value, what.value, records, split)
         if table is not None:
             stdout.print(table)
@@ -1156,7 +1156,7 @@ def table_cmd(
     ] = False,
 ) -> None:
     """Render the paper's tables: published rows beside our measured ones (from results/), one row per run."""
-    from ust_bench.bench.ablate import ablation_table
+    from ust_bench.bench.ablate import SCORED_SPLITS, ablation_table
     from ust_bench.bench.records import read_records
     from ust_bench.bench.tables import paper_table, paper_table_json, to_csv, to_markdown
 
@@ -1188,7 +1188,7 @@ def table_cmd(
             continue
         show(paper_table(tables[name], records))
         for what in ABLATIONS:
-            for split in ("val", HELDOUT):
+            for split in SCORED_SPLITS:
                 extra = ablation_table(name, what, records, split)
                 if extra is not None:
                     show(extra)

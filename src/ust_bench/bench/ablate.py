@@ -74,6 +74,16 @@ ABLATIONS: Final[dict[str, dict[str, Variant]]] = {
     },
 }
 
+#: The splits an ablation run can be scored on: the validation split that chooses its checkpoint, and the separate
+#: validation source of the official protocol (``val_raw``), whose rows are reported.
+SCORED_SPLITS: Final[tuple[str, ...]] = ("val", HELDOUT)
+
+
+def scored_splits(val_raw: object) -> tuple[str, ...]:
+    """The splits a run is scored on: :data:`SCORED_SPLITS` with a separate validation source, else ``val``."""
+    return SCORED_SPLITS if val_raw else SCORED_SPLITS[:1]
+
+
 #: Seeds of an ablation by default (the issue asks for at least three).
 DEFAULT_SEEDS: Final[tuple[int, ...]] = (0, 1, 2)
 
@@ -150,7 +160,7 @@ def run_ablation(
     if unknown:
         raise ValueError(f"unknown {what} variant(s) {unknown}; valid: {list(ABLATIONS[what])}")
     seeds = list(seeds)
-    splits = ("val", HELDOUT) if val_raw else ("val",)
+    splits = scored_splits(val_raw)
     records = []
     chosen = ABLATIONS[what] if variants is None else {v: ABLATIONS[what][v] for v in variants}
     for name, variant in chosen.items():

@@ -30,10 +30,16 @@ from typing import Any, Final
 
 from ust_bench import paths
 from ust_bench.atomic import atomic_write_text
-from ust_bench.bench.ablate import ABLATIONS, DEFAULT_SEEDS, ablation_table, plot_refinement, run_ablation
+from ust_bench.bench.ablate import (
+    ABLATIONS,
+    DEFAULT_SEEDS,
+    ablation_table,
+    plot_refinement,
+    run_ablation,
+    scored_splits,
+)
 from ust_bench.bench.tables import paper_table, to_markdown
 from ust_bench.data.entry import Reproduction
-from ust_bench.data.spec import HELDOUT
 from ust_bench.datasets import DATASETS
 
 
@@ -108,7 +114,7 @@ class Sources:
     @property
     def splits(self) -> tuple[str, ...]:
         """The splits every run and baseline is scored on."""
-        return ("val", HELDOUT) if self.val_raw else ("val",)
+        return scored_splits(self.val_raw)
 
     def options(self) -> str:
         """The data options of ``train``/``eval``/``ablate`` that give these sources (``<data>`` the data root)."""
@@ -275,7 +281,7 @@ def write_results(out: Path, names: list[str], *, seconds: float, budget: Budget
         tests = [r for r in records if r.get("split") == "test"]
         if tests:
             lines += [f"Test-set evaluations made by this reproduction: {len(tests)} (one per final run).", ""]
-        trained = [r for r in records if "train_seconds" in r and r.get("split") != "test"]
+        trained = [r for r in records if "train_seconds" in r and r.get("split") == "val"]  # one row per run
         if trained:
             lines += ["| run | seed | epochs | train s | samples scored |", "|---|---|---|---|---|"]
             for r in trained:
