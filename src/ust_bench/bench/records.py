@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from ust_bench import paths
-from ust_bench.data.spec import DatasetSpec
+from ust_bench.data.spec import HELDOUT, DatasetSpec
 
 
 def results_file(dataset: str, root: Path | None = None) -> Path:
@@ -79,6 +79,18 @@ def short_label(raw: list[Path] | Path | None, data: Path | None) -> str:
             return p.parent.name + "/" + p.name
         return " + ".join(Path(q).name for q in raw) if len(raw) <= 3 else f"{len(raw)} files"
     return data.name if data else "?"
+
+
+def data_labels(
+    raw: list[Path] | Path | None, data: Path | None, val_raw: list[Path] | None, split: str
+) -> tuple[str, str]:
+    """A scored split's (:func:`data_label`, :func:`short_label`). With a separate validation source the full label
+    names both, the training sources and ``--val-raw``'s, and the short one the source that ``split`` scores."""
+    label, short = data_label(raw, data), short_label(raw, data)
+    if val_raw:
+        label = f"{label}; --val-raw {data_label(val_raw, None)}"
+        short = short_label(val_raw, None) if split == HELDOUT else short
+    return label, short
 
 
 def cpu_model() -> str:

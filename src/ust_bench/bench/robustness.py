@@ -26,7 +26,6 @@ from typing import Any, Final
 
 import numpy as np
 import pyarrow as pa
-import torch
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from rich.table import Table
@@ -116,11 +115,8 @@ class PerturbedDataset(Dataset):
     def __getitems__(self, indices: Sequence[int]) -> Batch:
         idx = np.asarray(indices, dtype=np.int64)  # [B]
         own = self.transform(select_samples(self.base.data, idx), idx)
-        batch = gather_batch(own, np.arange(len(idx)), idx, None)
-        keys = self.base.noise_keys()  # a stochastic decoder draws each sample's evaluation noise as eval does
-        if keys is not None:
-            batch.noise_key = torch.from_numpy(keys[idx])
-        return batch
+        # a stochastic decoder draws each sample's evaluation noise as eval does
+        return self.base.with_noise_keys(gather_batch(own, np.arange(len(idx)), idx, None), idx)
 
 
 def _point_sets(ds: Dataset, dataset: str) -> PointSetDataset:
@@ -184,7 +180,7 @@ def run_robustness(
         ValueError: neither or both of checkpoint and baseline, or of raw and data; ``gt`` without ``raw``; a level
             out of range; a dataset whose samples are cut per batch (NGSIM); the errors of the runner's loading.
     """
-    from ust_bench.bench.records import append_record, data_label, make_record, short_label
+    from ust_bench.bench.records import append_record, data_labels, make_record
     from ust_bench.bench.runner import evaluate, predictor_with_data, score_submission, split_label
 
     if (checkpoint is None) == (baseline is None):
@@ -222,10 +218,7 @@ def run_robustness(
         if hasattr(model, "fit"):  # nearest neighbour: fitted once, on the unperturbed training split
             model.fit(dm.loader("train", batch_size=batch_size))
         label = split_label(dm.fold, split)
-    data_text, short = data_label(raw, data), short_label(raw, data)
-    if val_raw:  # as eval names the data: the training sources with the validation source apart
-        data_text = f"{data_text}; --val-raw {data_label(val_raw, None)}"
-        short = short_label(val_raw, None) if split == HELDOUT else short
+    data_text, short = data_labels(raw, data, val_raw, split)  # as eval names the data
     records = []
     for (kind, level), transform in zip(levels, transforms, strict=True):
         ds = PerturbedDataset(base, transform)

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from ust_bench import paths
-from ust_bench.bench.records import append_record, data_label, make_record, short_label
+from ust_bench.bench.records import append_record, data_labels, make_record
 from ust_bench.bench.runner import (
     ALL_FOLDS,
     TrainResult,
@@ -303,10 +303,7 @@ def score(
         if count == 0 and ecfg.fold is not None:
             raise ValueError(f"fold {dm.fold}: no {ecfg.split} samples (are its scene files among --raw?)")
         split, key = split_label(dm.fold if spec.folds else None, ecfg.split), str(dm.manifest.get("key", ""))
-    label, short = data_label(raw, data), short_label(raw, data)
-    if val_raw:  # the data is the training sources with a validation source apart: name both, show the one scored
-        label = f"{label}; --val-raw {data_label(val_raw, None)}"
-        short = short_label(val_raw, None) if ecfg.split == HELDOUT else short
+    label, short = data_labels(raw, data, val_raw, ecfg.split)
     record = make_record(
         dataset, name, split, label, short, values, count, info, data_key=key, **(extra or {})
     )  # fmt: skip

@@ -135,6 +135,10 @@ class PointSetDataset(Augmented, Dataset):
             batch = gather_batch(own, np.arange(len(idx)), idx, self.angles(idx))
         else:
             batch = gather_batch(self.data, idx, idx, self.angles(idx))
+        return self.with_noise_keys(batch, idx)
+
+    def with_noise_keys(self, batch: Batch, idx: np.ndarray) -> Batch:
+        """``batch`` (of the samples ``idx`` [B]) with their evaluation-noise keys, when the samples have ids."""
         keys = self.noise_keys()
         if keys is not None:
             batch.noise_key = torch.from_numpy(keys[idx])
