@@ -179,3 +179,71 @@ def test_a_capped_run_is_windowed_alike_at_eval_and_refused_in_an_ensemble(
     assert len(caches) == 2  # the capped windowing is its own prepared data
     bad = CliRunner().invoke(app, [*base, "--checkpoint", ckpts["capped"], "--ensemble", ckpts["all"]])
     assert bad.exit_code == 2 and "windowed differently" in bad.output
+
+
+def test_train_combination_trains_each_member_once_and_eval_and_predict_take_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``train --combination``: the dataset's members (general seeds, weighted class-model seeds) each trained once
+    with its own settings, a second call keeps them all; ``eval --combination`` scores exactly what the explicit
+    options score, under the same row name; ``predict --combination`` writes the submission; misuse is one line."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from ust_bench.bench.records import read_records
+    from ust_bench.cli import app
+
+    monkeypatch.setenv("UST_BENCH_HOME", str(tmp_path / "home"))
+    raw = tmp_path / "raw"
+    write_apolloscape(raw, n_files=3, frames_per_file=30, seed=2)
+    comb = DATASETS["apolloscape"].combination
+    assert comb is not None
+    out = tmp_path / "comb"
+    train = ["train", "apolloscape", "--combination", "--raw", str(raw), "--epochs", "1", "--limit-train-batches", "1",
+             "--out", str(out), "--no-progress"]  # fmt: skip
+    run = CliRunner().invoke(app, train)
+    assert run.exit_code == 0, run.output
+    written = json.loads(Path(run.stdout.strip()).read_text())
+    members = comb.members()
+    assert sorted(p.name for p in out.iterdir() if p.is_dir()) == sorted(name for name, _, _ in members)
+    assert len(written["ensemble"]) == len(comb.seeds) - 1 and written["rotations"] == comb.rotations
+    assert set(written["class_models"]) == set(comb.class_models)
+    for name, seed, settings in members:
+        info = json.loads(CliRunner().invoke(app, ["info", str(out / name), "--json"]).stdout)
+        assert info["config"]["seed"] == seed
+        assert info["config"]["type_weights"] == settings.get("type_weights", "none"), name
+    stamps = {p: p.stat().st_mtime_ns for p in out.glob("*/run.json")}
+    again = CliRunner().invoke(app, train)
+    assert again.exit_code == 0 and again.output.count("kept (finished before)") == len(members)
+    assert {p: p.stat().st_mtime_ns for p in out.glob("*/run.json")} == stamps  # nothing trained again
+
+    base = ["eval", "apolloscape", "--raw", str(raw), "--json"]
+    by_file = CliRunner().invoke(app, [*base, "--combination", str(out)])
+    assert by_file.exit_code == 0, by_file.output
+    name = read_records("apolloscape")[-1]["model"]
+    explicit = [*base, "--checkpoint", str(out / written["checkpoint"]), "--rotations", str(written["rotations"])]
+    for rel in written["ensemble"]:
+        explicit += ["--ensemble", str(out / rel)]
+    for cls, rels in written["class_models"].items():
+        explicit += ["--class-model", f"{cls}=" + ",".join(str(out / r) for r in rels)]
+    by_hand = CliRunner().invoke(app, explicit)
+    assert json.loads(by_hand.stdout) == json.loads(by_file.stdout)
+    assert read_records("apolloscape")[-1]["model"] == name
+    assert name == "UST (ensemble of 3) +pedestrian model (ensemble of 2) +bicycle model (ensemble of 2) +rot-avg 8"
+
+    test_input = next(raw.glob("*.txt"))
+    sub = CliRunner().invoke(app, ["predict", "apolloscape", "--combination", str(out / "combination.json"),
+                                   "--raw", str(test_input), "--out", str(tmp_path / "sub")])  # fmt: skip
+    assert sub.exit_code == 0, sub.output
+    assert (tmp_path / "sub" / "prediction_result.txt").stat().st_size > 0
+
+    for argv, says in (
+        ([*base, "--combination", str(out), "--rotations", "2"], "give no --rotations"),
+        ([*base, "--combination", str(tmp_path)], "no combination here"),
+        ([*train, "--seed", "3"], "give no --seed"),
+        (["train", "ngsim", "--combination", "--raw", str(raw)], "ngsim has no combination"),
+    ):
+        bad = CliRunner().invoke(app, argv)
+        assert bad.exit_code == 2 and says in bad.output, (argv, bad.output)
+        assert len(bad.output.strip().splitlines()) == 1

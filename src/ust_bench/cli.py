@@ -90,6 +90,14 @@ ClassModelOpt = Annotated[
         "ensemble); repeatable; e.g. pedestrian=RUN, the paper's separate pedestrian model",
     ),
 ]
+CombinationOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--combination",
+        help="the combination.json of train --combination (or its directory): its checkpoints, class models and "
+        "rotations, in place of --checkpoint, --ensemble, --class-model and --rotations",
+    ),
+]
 GtOpt = Annotated[
     Path | None, typer.Option(help="score --raw (the test input) against this ground truth, official scorer")
 ]
@@ -347,6 +355,14 @@ def train_cmd(
     show_config: Annotated[
         bool, typer.Option("--show-config", help="print the resolved settings and where each comes from; train nothing")
     ] = False,
+    combination: Annotated[
+        bool,
+        typer.Option(
+            "--combination",
+            help="train every run of the dataset's chosen combination under --out (resumable) and print its "
+            "combination.json, which eval/predict --combination take",
+        ),
+    ] = False,
 ) -> None:
     """Train UST (or a trainable baseline) with the dataset's recipe and print the checkpoint path.
 
@@ -361,6 +377,11 @@ def train_cmd(
     ``--fold all-folds`` trains every fold in turn under ``--out/<fold>`` (a finished fold is kept, an interrupted one
     resumed), then scores each fold's best-on-validation checkpoint once on its test scene and prints the folds'
     table with their mean.
+
+    ``--combination`` trains the several runs of the dataset's chosen prediction (ApolloScape: the recipe's general
+    models and the paper's separate pedestrian model, docs/results.md) under ``--out/<member>`` (default
+    ``runs/<dataset>-combination``), each with its own seed (``--seed`` is refused), a finished member kept and an
+    interrupted one resumed; the other options apply to every member.
     """
     from ust_bench.config import resolve_train_sources
 
@@ -391,6 +412,9 @@ def train_cmd(
         fail("give exactly one of --raw or --data")
     if all_folds:
         _train_all_folds(cfg, raw, data, out, progress)
+        return
+    if combination:
+        _train_combination(cfg, raw, data, out, map_dir, progress, seed_given=seed is not None)
         return
     from ust_bench.bench.workflow import fit
 
@@ -447,6 +471,23 @@ def _train_all_folds(cfg: Any, raw: list[Path] | None, data: Path | None, out: P
     _print_folds(cfg.dataset, scores, mean, as_json=False)
 
 
+def _train_combination(
+    cfg: Any, raw: list[Path] | None, data: Path | None, out: Path | None, map_dir: Path | None, progress: bool,
+    *, seed_given: bool,
+) -> None:  # fmt: skip
+    """``train --combination``: every member trained (resumable); prints the combination file's path."""
+    from ust_bench.bench.workflow import train_combination
+
+    if seed_given:
+        fail("--combination trains each member with its own seed: give no --seed")
+    try:
+        path = train_combination(cfg, raw, data, out=out, map_dir=map_dir, progress=progress,
+                                 prepare=prepare_with_progress, note=_note)  # fmt: skip
+    except USER_ERRORS as e:
+        fail(_message(e))
+    stdout.print(str(path), soft_wrap=True)
+
+
 def _print_folds(dataset: str, scores: list[Any], mean: dict[str, Any] | None, as_json: bool) -> None:
     """The folds' table (or JSON): one row per fold, and their mean."""
     from ust_bench.bench.records import shape_metrics
@@ -495,6 +536,7 @@ def eval_cmd(
     ensemble: EnsembleOpt = None,
     rotations: RotationsOpt = EvalConfig.rotations,
     class_model: ClassModelOpt = None,
+    combination: CombinationOpt = None,
 ) -> None:
     """Evaluate a checkpoint or a baseline on a split; prints a table (or JSON) and records the result.
 
@@ -503,6 +545,10 @@ def eval_cmd(
     """
     from ust_bench.config import resolve_eval
 
+    if combination is not None:
+        checkpoint, ensemble, class_model, rotations = _combination_arg(
+            combination, dataset.value, checkpoint, baseline, ensemble, class_model, rotations
+        )
     if (checkpoint is None) == (baseline is None):
         fail("give exactly one of --checkpoint or --baseline")
     if (raw is None) == (data is None):
@@ -561,6 +607,25 @@ def _check_split(spec: Any, split: str) -> None:
         fail(f"{spec.name} has no folds; --split all-folds needs a dataset with folds")
     if split not in valid:
         fail(f"unknown split {split!r} of {spec.name}; valid: {', '.join(valid)}")
+
+
+def _combination_arg(
+    path: Path, dataset: str, checkpoint: Path | None, baseline: Any, ensemble: list[Path] | None,
+    class_model: list[str] | None, rotations: int,
+) -> tuple[Path, list[Path], list[str], int]:  # fmt: skip
+    """``--combination``: the written combination's (checkpoint, ensemble, class models, rotations), refused beside
+    any of the options it replaces."""
+    from ust_bench.bench.workflow import read_combination
+
+    given = [o for o, v in (("--checkpoint", checkpoint), ("--baseline", baseline), ("--ensemble", ensemble),
+                            ("--class-model", class_model), ("--rotations", rotations != 1 or None)) if v]  # fmt: skip
+    if given:
+        fail(f"--combination names its models and rotations: give no {', '.join(given)}")
+    try:
+        c = read_combination(path, dataset)
+    except USER_ERRORS as e:
+        fail(_message(e))
+    return c.checkpoint, c.ensemble, c.class_models, c.rotations
 
 
 def _class_model_arg(pair: str, dataset: str) -> str:
@@ -721,12 +786,19 @@ def predict_cmd(
     ensemble: EnsembleOpt = None,
     rotations: RotationsOpt = EvalConfig.rotations,
     class_model: ClassModelOpt = None,
+    combination: CombinationOpt = None,
 ) -> None:
     """Write a leaderboard submission for the input sequences (of one model, or of an ensemble, per-class models
-    and rotation average of checkpoints: one combined submission)."""
+    and rotation average of checkpoints: one combined submission; ``--combination``: the runs of
+    ``train --combination``)."""
     from ust_bench.bench.runner import predict_submission, predictor_with_data
     from ust_bench.bench.workflow import combine
     from ust_bench.config import resolve_eval
+
+    if combination is not None:
+        checkpoint, ensemble, class_model, rotations = _combination_arg(
+            combination, dataset.value, checkpoint, baseline, ensemble, class_model, rotations
+        )
 
     if (checkpoint is None) == (baseline is None):
         fail("give exactly one of --checkpoint or --baseline")

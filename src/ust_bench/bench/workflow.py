@@ -17,9 +17,10 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 from ust_bench import paths
+from ust_bench.atomic import atomic_write_text
 from ust_bench.bench.records import append_record, data_labels, make_record
 from ust_bench.bench.runner import (
     ALL_FOLDS,
@@ -37,6 +38,7 @@ from ust_bench.bench.runner import (
 )
 from ust_bench.config import EvalConfig, TrainConfig, resolve_eval
 from ust_bench.data.datamodule import PointSetDataModule
+from ust_bench.data.entry import variant_name
 from ust_bench.data.spec import HELDOUT
 from ust_bench.datasets import get_dataset
 from ust_bench.models.decoders import DECODERS
@@ -380,6 +382,109 @@ def train_folds(
     for fold in spec.folds:  # fail before scoring anything if a fold has no checkpoint
         fold_checkpoint(base, fold)
     return score_folds(resolve_eval(cfg.dataset), ALL_FOLDS, checkpoint=base, raw=raw, prepare=prepare)
+
+
+#: The file ``train --combination`` writes in its directory: each member's checkpoint and the rotations.
+COMBINATION_FILE: Final = "combination.json"
+
+
+def combination_dir(cfg: TrainConfig) -> Path:
+    """``runs/<dataset>-combination[-final-fit]`` under the home."""
+    return paths.runs_root() / (f"{cfg.dataset}-combination" + ("-final-fit" if cfg.final_fit else ""))
+
+
+def train_combination(
+    cfg: TrainConfig,
+    raw: list[Path] | Path | None,
+    data: Path | None = None,
+    *,
+    out: Path | None = None,
+    map_dir: Path | None = None,
+    progress: bool = True,
+    prepare: Prepare = prepare_only,
+    note: Note = _silent,
+) -> Path:
+    """``train --combination``: every run of the dataset's :class:`~ust_bench.data.entry.Combination` under
+    ``<out>/<member>`` (``cfg`` with the member's seed and settings; a finished member kept, an interrupted one
+    resumed), then ``<out>/combination.json`` (written last, atomically), which names each member's checkpoint:
+    the best on validation, or a final fit's last epoch. Returns that file.
+
+    Raises:
+        ValueError: the dataset has no combination, or ``cfg`` has a fold.
+    """
+    comb = get_dataset(cfg.dataset).combination
+    if comb is None:
+        raise ValueError(f"{cfg.dataset} has no combination: its chosen prediction is one model (train it alone)")
+    if cfg.fold is not None:
+        raise ValueError("--combination trains on the whole training data: give no --fold")
+    base = out or combination_dir(cfg)
+    members = comb.members()
+    best: dict[str, str] = {}
+    for i, (name, seed, settings) in enumerate(members, 1):
+        run_dir = base / name
+        state = "kept (finished before)" if finished(run_dir) else "resuming" if interrupted(run_dir) else "training"
+        note(f"member {i}/{len(members)} {name}: {state} in {run_dir}")
+        result, _, _ = fit(dataclasses.replace(cfg, seed=seed, **settings), raw, data, out=run_dir, map_dir=map_dir,
+                           resume=None, progress=progress, prepare=prepare, note=note)  # fmt: skip
+        best[name] = str(Path(result.best).resolve().relative_to(base.resolve()))
+    variants = {cls: variant_name(settings) for cls, settings in comb.class_models.items()}
+    general = [best[f"general-s{s}"] for s in comb.seeds]
+    written = {
+        "dataset": cfg.dataset,
+        "final_fit": cfg.final_fit,
+        "checkpoint": general[0],
+        "ensemble": general[1:],
+        "class_models": {cls: [best[f"{v}-s{s}"] for s in comb.class_seeds] for cls, v in variants.items()},
+        "rotations": comb.rotations,
+    }
+    path = base / COMBINATION_FILE
+    atomic_write_text(path, json.dumps(written, indent=2) + "\n")
+    return path
+
+
+@dataclass(frozen=True)
+class CombinationArgs:
+    """A written combination as ``eval``/``predict`` options: ``--checkpoint``, ``--ensemble``, ``--class-model``
+    (``CLASS=CKPT,CKPT``) and ``--rotations``, with absolute checkpoint paths."""
+
+    checkpoint: Path
+    ensemble: list[Path]
+    class_models: list[str]
+    rotations: int
+
+
+def read_combination(path: Path, dataset: str) -> CombinationArgs:
+    """The combination ``train --combination`` wrote (its ``combination.json``, or the directory that holds it).
+
+    Raises:
+        FileNotFoundError: no such file, or a member checkpoint missing.
+        ValueError: not a combination file of ``dataset``.
+    """
+    file = path / COMBINATION_FILE if path.is_dir() else path
+    if not file.is_file():
+        raise FileNotFoundError(f"{file}: no combination here (train --combination writes it)")
+    try:
+        c = json.loads(file.read_text())
+        found = c["dataset"]
+        members = {"checkpoint": c["checkpoint"], "ensemble": list(c["ensemble"]), "rotations": int(c["rotations"])}
+        classes = {str(k): list(v) for k, v in dict(c["class_models"]).items()}
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"{file}: not a combination file ({type(e).__name__}: {e})") from None
+    if found != dataset:
+        raise ValueError(f"{file}: a combination of {found!r}, not of {dataset!r}")
+
+    def at(rel: str) -> Path:
+        p = file.parent / rel
+        if not p.is_file():
+            raise FileNotFoundError(f"{file}: member checkpoint {p} is missing")
+        return p
+
+    return CombinationArgs(
+        checkpoint=at(members["checkpoint"]),
+        ensemble=[at(r) for r in members["ensemble"]],
+        class_models=[f"{cls}=" + ",".join(str(at(r)) for r in rels) for cls, rels in classes.items()],
+        rotations=members["rotations"],
+    )
 
 
 def train_and_score(

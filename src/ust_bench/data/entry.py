@@ -319,6 +319,46 @@ class Reproduction:
 
 
 @dataclass(frozen=True)
+class Combination:
+    """A dataset's chosen prediction made of several recipe runs, combined when predicting (``train --combination``
+    trains them; ``eval``/``predict --combination`` combine them).
+
+    Attributes:
+        seeds: the seeds of the general models (the recipe as is): their predictions are averaged.
+        class_models: metric class -> the settings beyond the recipe its own models are trained with (e.g. the
+            paper's pedestrian model, ``{"type_weights": "wsade"}``); classes with the same settings share runs.
+        class_seeds: the seeds of each class model (their predictions averaged).
+        rotations: test-time rotation averaging over this many angles (1: off).
+    """
+
+    seeds: tuple[int, ...]
+    class_models: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    class_seeds: tuple[int, ...] = (0,)
+    rotations: int = 1
+
+    def variants(self) -> dict[str, Mapping[str, Any]]:
+        """Variant name -> its settings beyond the recipe: ``general`` (none), then one per distinct class-model
+        setting, named by it (``type_weights-wsade``)."""
+        out: dict[str, Mapping[str, Any]] = {"general": {}}
+        for settings in self.class_models.values():
+            out.setdefault(variant_name(settings), settings)
+        return out
+
+    def members(self) -> list[tuple[str, int, Mapping[str, Any]]]:
+        """Every run to train, in order: (run name ``<variant>-s<seed>``, seed, settings beyond the recipe)."""
+        return [
+            (f"{name}-s{seed}", seed, settings)
+            for name, settings in self.variants().items()
+            for seed in (self.seeds if name == "general" else self.class_seeds)
+        ]
+
+
+def variant_name(settings: Mapping[str, Any]) -> str:
+    """A run-name part for settings beyond the recipe: ``{"type_weights": "wsade"}`` -> ``type_weights-wsade``."""
+    return "-".join(f"{k}-{v}" for k, v in sorted(settings.items())) or "general"
+
+
+@dataclass(frozen=True)
 class DatasetEntry:
     """One dataset: its facts and the parts the generic pipeline drives.
 
@@ -334,6 +374,7 @@ class DatasetEntry:
             docs/results.md says how each was chosen.
         published_ablations: the paper's ablation values on this dataset, ``{what: {variant: {metric: value}}}``.
         reproduction: what ``reproduce`` runs on the real release, or None.
+        combination: the several-model prediction chosen on the validation split, or None (one model is chosen).
     """
 
     spec: DatasetSpec
@@ -345,6 +386,7 @@ class DatasetEntry:
     recipe: Mapping[str, Any] = field(default_factory=dict)
     published_ablations: Mapping[str, Mapping[str, Mapping[str, float]]] = field(default_factory=dict)
     reproduction: Reproduction | None = None
+    combination: Combination | None = None
 
     @property
     def name(self) -> str:

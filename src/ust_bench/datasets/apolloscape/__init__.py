@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from ust_bench.data.entry import DatasetEntry, Lazy, Leaderboard, Reader, Reproduction
+from ust_bench.data.entry import Combination, DatasetEntry, Lazy, Leaderboard, Reader, Reproduction
 from ust_bench.data.store import POINT_SETS
 from ust_bench.datasets.apolloscape.spec import APOLLOSCAPE, PAPER_TABLE
 
@@ -45,5 +45,14 @@ ENTRY = DatasetEntry(
         test_gt="apolloscape/official_test_eval_data/prediction_gt.txt",
         baselines=("cv",),
         groups=("context", "models"),
+    ),
+    # chosen on the validation files (docs/results.md, issue 20): three seeds of the recipe, the paper's separate
+    # pedestrian model (the recipe with the pedestrians' loss weight raised, two seeds) for the pedestrians and the
+    # bicycles, and 8-fold test-time rotation averaging
+    combination=Combination(
+        seeds=(0, 1, 2),
+        class_models={"pedestrian": {"type_weights": "wsade"}, "bicycle": {"type_weights": "wsade"}},
+        class_seeds=(0, 1),
+        rotations=8,
     ),
 )
