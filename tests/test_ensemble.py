@@ -239,6 +239,7 @@ def test_train_combination_trains_each_member_once_and_eval_and_predict_take_it(
     assert (tmp_path / "sub" / "prediction_result.txt").stat().st_size > 0
 
     for argv, says in (
+        ([*train, "--lr", "0.001"], "trained with lr=0.0003, not this combination's 0.001"),
         ([*base, "--combination", str(out), "--rotations", "2"], "give no --rotations"),
         ([*base, "--combination", str(tmp_path)], "no combination here"),
         ([*train, "--seed", "3"], "give no --seed"),

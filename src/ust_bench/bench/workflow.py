@@ -422,10 +422,13 @@ def train_combination(
     best: dict[str, str] = {}
     for i, (name, seed, settings) in enumerate(members, 1):
         run_dir = base / name
+        member = dataclasses.replace(cfg, seed=seed, **settings)
+        if finished(run_dir):
+            _check_kept(run_dir, member)
         state = "kept (finished before)" if finished(run_dir) else "resuming" if interrupted(run_dir) else "training"
         note(f"member {i}/{len(members)} {name}: {state} in {run_dir}")
-        result, _, _ = fit(dataclasses.replace(cfg, seed=seed, **settings), raw, data, out=run_dir, map_dir=map_dir,
-                           resume=None, progress=progress, prepare=prepare, note=note)  # fmt: skip
+        result, _, _ = fit(member, raw, data, out=run_dir, map_dir=map_dir, resume=None, progress=progress,
+                           prepare=prepare, note=note)  # fmt: skip
         best[name] = str(Path(result.best).resolve().relative_to(base.resolve()))
     variants = {cls: variant_name(settings) for cls, settings in comb.class_models.items()}
     general = [best[f"general-s{s}"] for s in comb.seeds]
@@ -440,6 +443,21 @@ def train_combination(
     path = base / COMBINATION_FILE
     atomic_write_text(path, json.dumps(written, indent=2) + "\n")
     return path
+
+
+#: Settings that change where a run trains, not what it learns: a kept member may differ in them.
+_HARDWARE: Final = ("devices", "num_nodes", "strategy")
+
+
+def _check_kept(run_dir: Path, cfg: TrainConfig) -> None:
+    """Refuse a finished run directory that was trained with other settings than the member it stands for."""
+    trained = json.loads((run_dir / "run.json").read_text()).get("config", {})
+    for key, value in cfg.to_dict().items():
+        if key not in _HARDWARE and trained.get(key) != value:
+            raise ValueError(
+                f"{run_dir}: trained with {key}={trained.get(key)!r}, not this combination's {value!r}; "
+                "give another --out or the same settings"
+            )
 
 
 @dataclass(frozen=True)
