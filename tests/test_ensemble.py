@@ -89,7 +89,7 @@ def test_cli_eval_names_the_combination(tmp_path: Path, monkeypatch: pytest.Monk
     from ust_bench.bench.records import read_records
 
     names = [r["model"] for r in read_records("apolloscape")]
-    assert names[-1] == "UST (ensemble of 2)" and names[-2] == "UST"
+    assert names[-1] == "UST-30 (ensemble of 2)" and names[-2] == "UST-30"  # the recipe: 30 m
 
 
 def test_by_class_takes_each_class_from_its_model(batch: Batch) -> None:
@@ -132,12 +132,12 @@ def test_cli_class_model_scores_each_class_with_its_model(tmp_path: Path, monkey
     assert got["ade"]["pedestrian"] != pytest.approx(general["ade"]["pedestrian"], rel=1e-6)
     from ust_bench.bench.records import read_records
 
-    assert read_records("apolloscape")[-1]["model"] == "UST +pedestrian model"
+    assert read_records("apolloscape")[-1]["model"] == "UST-30 +pedestrian model"
     twice = CliRunner().invoke(
         app, [*base, "--checkpoint", ckpts[0], "--class-model", f"pedestrian={ckpts[1]},{ckpts[1]}"]
     )
     assert json.loads(twice.stdout)["ade"]["pedestrian"] == pytest.approx(ped["ade"]["pedestrian"], rel=1e-6)
-    assert read_records("apolloscape")[-1]["model"] == "UST +pedestrian model (ensemble of 2)"
+    assert read_records("apolloscape")[-1]["model"] == "UST-30 +pedestrian model (ensemble of 2)"
     test_input = next(raw.glob("*.txt"))
     predict = ["predict", "apolloscape", "--checkpoint", ckpts[0], "--raw", str(test_input)]
     out = CliRunner().invoke(app, [*predict, "--class-model", f"pedestrian={ckpts[1]}", "--out", str(tmp_path / "sub")])
@@ -174,7 +174,7 @@ def test_a_capped_run_is_windowed_alike_at_eval_and_refused_in_an_ensemble(
     base = ["eval", "apolloscape", "--raw", str(raw), "--json"]
     assert CliRunner().invoke(app, [*base, "--checkpoint", ckpts["capped"]]).exit_code == 0
     record = read_records("apolloscape")[-1]
-    assert record["model"] == "UST (nearest 3)"
+    assert record["model"] == "UST-30 (nearest 3)"
     caches = sorted(p.name for p in (tmp_path / "home" / ".ust_bench_cache" / "apolloscape").iterdir())
     assert len(caches) == 2  # the capped windowing is its own prepared data
     bad = CliRunner().invoke(app, [*base, "--checkpoint", ckpts["capped"], "--ensemble", ckpts["all"]])
@@ -230,7 +230,11 @@ def test_train_combination_trains_each_member_once_and_eval_and_predict_take_it(
     by_hand = CliRunner().invoke(app, explicit)
     assert json.loads(by_hand.stdout) == json.loads(by_file.stdout)
     assert read_records("apolloscape")[-1]["model"] == name
-    assert name == "UST (ensemble of 3) +pedestrian model (ensemble of 2) +bicycle model (ensemble of 2) +rot-avg 8"
+    assert name == "UST-30 (ensemble of 3) +pedestrian model (ensemble of 2) +bicycle model (ensemble of 2) +rot-avg 8"
+    levers = CliRunner().invoke(app, ["table", "apolloscape", "--markdown"]).stdout
+    row = next(line for line in levers.splitlines() if line.startswith(f"| {name} | pedestrian model, ensemble of 2 |"))
+    beyond = "bicycle model, ensemble of 2; seed ensemble of 3; rotation averaging, 8 angles; neighbours within 30 m"
+    assert f"| {beyond}; 1 epochs | 5 |" in row  # the recipe's range; the test's 1 epoch is not the recipe's 50
 
     test_input = next(raw.glob("*.txt"))
     sub = CliRunner().invoke(app, ["predict", "apolloscape", "--combination", str(out / "combination.json"),

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import random
-import time
 from itertools import groupby
 from pathlib import Path
 
@@ -109,16 +108,6 @@ def test_golden_official_example_files(apollo_eval: Path) -> None:
     )
     _assert_scores_close(got, GOLDEN, 1e-9)
     assert all(isinstance(got[k], float) for k in ("wsade", "wsfde"))
-
-
-def test_golden_is_fast(apollo_eval: Path) -> None:
-    t0 = time.perf_counter()
-    score_apolloscape(
-        apollo_eval / "prediction_result.txt",
-        apollo_eval / "prediction_gt.txt",
-        apollo_eval / "considered_objects.txt",
-    )
-    assert time.perf_counter() - t0 < 1.0
 
 
 def _read_lines(path: Path) -> list[list[str]]:

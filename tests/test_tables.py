@@ -163,3 +163,38 @@ def test_a_record_that_predates_a_setting_does_not_split_its_row() -> None:
     other = {"max_epochs": 20, "schedule": "cosine"}
     rows = latest_by_model([rec(1, old), rec(0, new), rec(2, other)])
     assert sorted(r["name"] for r in rows) == ["UST (20 epochs)", "UST (50 epochs)"]
+
+
+def test_the_levers_table_reads_each_lever_from_the_record_and_compares_with_the_plain_model() -> None:
+    """``bench/levers.py``: the plain recipe model first, every other UST row with what it adds (the pedestrian
+    model the paper's, the rest beyond it), its model count, its change against the plain row, and the training
+    seconds of all its models looked up by checkpoint; the context control and other networks are no lever rows."""
+    from ust_bench.bench.levers import levers_table
+
+    entry = DATASETS["apolloscape"]
+    plain = [trained(50, seed, 1.30 + seed / 100) | {"train_seconds": 100.0 + seed} for seed in (0, 1)]
+    ped = trained(50, 0, 1.25) | {"checkpoint": "runs/ped/best.ckpt", "train_seconds": 50.0, "model": "UST (w)"}
+    ped["hparams"] = ped["hparams"] | {"run_config": ped["hparams"]["run_config"] | {"type_weights": "wsade"}}
+    combo = trained(50, 0, 1.155) | {
+        "model": "UST (ensemble of 2) +pedestrian model +rot-avg 8",
+        "ensemble": ["runs/e50/s0/best.ckpt", "runs/e50/s1/best.ckpt"],
+        "class_models": {"pedestrian": ["runs/ped/best.ckpt"]},
+        "rotations": 8,
+    }
+    near = trained(50, 0, 1.29) | {"model": "UST-30", "train_seconds": 60.0, "checkpoint": "runs/n/best.ckpt"}
+    near["hparams"] = near["hparams"] | {"context_range": 30.0, "width": 192}
+    control = trained(50, 0, 1.0) | {"model": "UST without context"}
+    control["hparams"] = control["hparams"] | {"context_range": 0.0}
+    table = levers_table(entry, [*plain, ped, combo, near, control], "val")
+    assert table is not None
+    header, rows = table_rows(table)
+    assert header[:4] == ["row", "the paper's", "beyond the paper", "models"]
+    by_name = {r[0]: r for r in rows}
+    assert rows[0][0] == "UST (plain)" and rows[0][4] == "1.305 ± 0.007" and rows[0][6] == "100-101"
+    assert "UST without context" not in by_name and len(rows) == 4
+    c = by_name["UST (ensemble of 2) +pedestrian model +rot-avg 8"]
+    assert c[1] == "pedestrian model" and c[2] == "seed ensemble of 2; rotation averaging, 8 angles"
+    assert c[3] == "3" and c[5] == f"{100 * (1.155 / 1.305 - 1):+.1f} %" and c[6] == "251"  # 100 + 101 + 50
+    assert by_name["UST (w)"][1] == "class-weighted loss (wsade)" and by_name["UST (w)"][6] == "50"
+    assert by_name["UST-30"][2] == "neighbours within 30 m; width 192"
+    assert [r[0] for r in rows[1:]] == ["UST (ensemble of 2) +pedestrian model +rot-avg 8", "UST (w)", "UST-30"]

@@ -1229,6 +1229,7 @@ def table_cmd(
 ) -> None:
     """Render the paper's tables: published rows beside our measured ones (from results/), one row per run."""
     from ust_bench.bench.ablate import SCORED_SPLITS, ablation_table
+    from ust_bench.bench.levers import levers_table
     from ust_bench.bench.records import read_records
     from ust_bench.bench.tables import paper_table, paper_table_json, to_csv, to_markdown
 
@@ -1264,6 +1265,10 @@ def table_cmd(
                 extra = ablation_table(name, what, records, split)
                 if extra is not None:
                     show(extra)
+        if DATASETS[name].combination is not None:  # a dataset whose chosen prediction combines several models
+            for split in ("val", "test"):
+                if (levers := levers_table(DATASETS[name], records, split)) is not None:
+                    show(levers)
     if as_json:
         as_data = as_data if shown else {name: paper_table_json(tables[name], []) for name in tables}
         sys.stdout.write(dumps(as_data) + "\n")

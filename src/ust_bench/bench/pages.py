@@ -5,12 +5,13 @@
 ``submissions/<name>/``), with machine paths replaced by ``$UST_BENCH_HOME`` and ``$UST_BENCH_DATA``.
 ``ust-bench pages`` regenerates every block of README.md and docs/results.md that stands between
 
-    <!-- BEGIN ust-bench pages: DATASET [split=SPLIT] [model~TEXT] [ablation=WHAT | robustness [metric=NAME]] -->
+    <!-- BEGIN ust-bench pages: DATASET [split=SPLIT] [model~TEXT] [ablation=WHAT | robustness [metric=M] | levers] -->
     <!-- END ust-bench pages -->
 
 from those records (the dataset's paper table; with ``ablation=`` that ablation's table; with ``robustness`` the
-robustness curves of ``records/robustness/``; rendered as markdown by the same code as ``ust-bench table``), so no
-figure in such a block is typed by hand; a test regenerates the pages and fails when a committed page differs.
+robustness curves of ``records/robustness/``; with ``levers`` the levers table of ``bench/levers.py``; rendered
+as markdown by the same code as ``ust-bench table``), so no figure in such a block is typed by hand; a test
+regenerates the pages and fails when a committed page differs.
 ``publish --robustness`` copies robustness records (``results/robustness/``) into ``records/robustness/``.
 """
 
@@ -48,6 +49,7 @@ class BlockSpec:
         robustness: the robustness curves (``ust-bench robustness``'s records, in ``robustness/`` of the records
             folder) instead of the paper's table.
         metric: the robustness table's metric (None: the dataset's primary).
+        levers: the levers table (``bench/levers.py``) of ``split`` (default ``val``) instead of the paper's.
     """
 
     dataset: str
@@ -56,6 +58,7 @@ class BlockSpec:
     ablation: str | None = None
     robustness: bool = False
     metric: str | None = None
+    levers: bool = False
 
     @classmethod
     def parse(cls, text: str) -> BlockSpec:
@@ -68,7 +71,7 @@ class BlockSpec:
         if not words:
             raise ValueError("a generated block names no dataset")
         split = model = ablation = metric = None
-        robustness = False
+        robustness = levers = False
         for w in words[1:]:
             if w.startswith("split="):
                 split = w[len("split=") :]
@@ -78,14 +81,16 @@ class BlockSpec:
                 ablation = w[len("ablation=") :]
             elif w == "robustness":
                 robustness = True
+            elif w == "levers":
+                levers = True
             elif w.startswith("metric="):
                 metric = w[len("metric=") :]
             else:
                 raise ValueError(
                     f"unknown term {w!r} in a generated block "
-                    "(split=SPLIT, model~TEXT, ablation=WHAT, robustness, metric=NAME)"
+                    "(split=SPLIT, model~TEXT, ablation=WHAT, robustness, metric=NAME, levers)"
                 )
-        return cls(words[0], split, model, ablation, robustness, metric)
+        return cls(words[0], split, model, ablation, robustness, metric, levers)
 
     def select(self, records: list[dict[str, Any]]) -> list[dict[str, Any]]:
         return [
@@ -110,6 +115,12 @@ def render_block(spec: BlockSpec, records_dir: Path) -> str:
         chosen = spec.select(read_records(spec.dataset, records_dir / ROBUSTNESS))
         where = f"`{(RECORDS_DIR / ROBUSTNESS).as_posix()}/{spec.dataset}.jsonl`"
         table = to_markdown(robustness_table(chosen, metric=spec.metric)) if chosen else "_No records yet._\n"
+    elif spec.levers:
+        from ust_bench.bench.levers import levers_table
+
+        chosen = spec.select(read_records(spec.dataset, records_dir))
+        found = levers_table(entry, chosen, spec.split or "val")
+        table = to_markdown(found) if found is not None else "_No records yet._\n"
     elif spec.ablation is not None:
         from ust_bench.bench.ablate import ABLATIONS, ablation_table
 

@@ -78,7 +78,21 @@ def short_label(raw: list[Path] | Path | None, data: Path | None) -> str:
         if len(raw) == 1:
             return p.parent.name + "/" + p.name
         return " + ".join(Path(q).name for q in raw) if len(raw) <= 3 else f"{len(raw)} files"
-    return data.name if data else "?"
+    if data is None:
+        return "?"
+    root = _prepared_from(data)
+    return short_label(root, None) if root is not None else data.name
+
+
+def _prepared_from(data: Path) -> Path | None:
+    """The folder that holds every raw source of a prepared directory (from its manifest), or None."""
+    import os
+
+    try:
+        sources = [str(s["path"]) for s in json.loads((Path(data) / "manifest.json").read_text())["sources"]]
+        return Path(os.path.commonpath(sources)) if len(sources) > 1 else None
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
 def data_labels(

@@ -396,7 +396,7 @@ def load_predictor(
         hp = dict(model.hparams)
         name = checkpoint_name(hp)
         model.eval()
-        info: dict[str, Any] = {"checkpoint": str(checkpoint), "hparams": hp}
+        info: dict[str, Any] = {"checkpoint": str(Path(checkpoint).resolve()), "hparams": hp}  # absolute: one id
         run = Path(checkpoint).parent.parent / "run.json"  # train's record of the run: seed, seconds
         if run.is_file():
             recorded = json.loads(run.read_text())

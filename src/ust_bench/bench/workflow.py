@@ -193,16 +193,16 @@ def combine(model: Any, name: str, info: dict[str, Any], ecfg: EvalConfig) -> tu
         members = [model, *(_member(path, info, ecfg.dataset) for path in ecfg.ensemble)]
         model = SeedEnsemble(members)
         name += f" (ensemble of {len(members)})"
-        info = info | {"ensemble": [info["checkpoint"], *ecfg.ensemble]}
+        info = info | {"ensemble": [info["checkpoint"], *(str(Path(p).resolve()) for p in ecfg.ensemble)]}
     if ecfg.class_models:
         classes = dict(get_dataset(ecfg.dataset).spec.metric_classes or {})
         by_class, chosen = [], {}
         for pair in ecfg.class_models:
-            cls, sep, paths = pair.partition("=")
+            cls, sep, given = pair.partition("=")
             if not sep or cls not in classes:
                 valid = ", ".join(classes) or "none: this dataset has no metric classes"
                 raise ValueError(f"--class-model {pair!r}: give CLASS=CKPT with CLASS one of {valid}")
-            chosen[cls] = paths.split(",")
+            chosen[cls] = [str(Path(p).resolve()) for p in given.split(",")]
             nets = [_member(path, info, ecfg.dataset) for path in chosen[cls]]
             by_class.append((classes[cls][0], nets[0] if len(nets) == 1 else SeedEnsemble(nets)))
             name += f" +{cls} model" + (f" (ensemble of {len(nets)})" if len(nets) > 1 else "")

@@ -329,12 +329,15 @@ class Combination:
             paper's pedestrian model, ``{"type_weights": "wsade"}``); classes with the same settings share runs.
         class_seeds: the seeds of each class model (their predictions averaged).
         rotations: test-time rotation averaging over this many angles (1: off).
+        from_paper: the classes whose separate, loss-weighted model the paper itself describes (ApolloScape's
+            pedestrians); the levers table marks the others, and every prediction-time lever, as beyond the paper.
     """
 
     seeds: tuple[int, ...]
     class_models: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     class_seeds: tuple[int, ...] = (0,)
     rotations: int = 1
+    from_paper: tuple[str, ...] = ()
 
     def variants(self) -> dict[str, Mapping[str, Any]]:
         """Variant name -> its settings beyond the recipe: ``general`` (none), then one per distinct class-model

@@ -35,10 +35,11 @@ ENTRY = DatasetEntry(
         render_scores=Lazy(_BOARD, "render_scores"),
     ),
     display="ApolloScape trajectory: 2 Hz, 3 s observed, 3 s predicted, typed agents (Table I)",
-    # chosen on the validation files (CHANGELOG.md, 2026-12-20 and 2026-12-21): the paper's 50 epochs with a
-    # cosine schedule (validation WSADE 1.312 against 1.387 after 20); the residual output (the train default) is
-    # kept, and the paper's pedestrian loss weighting (--type-weights wsade) is not (1.394 after 20)
-    recipe={"epochs": 50, "schedule": "cosine", "dec_output": "residual"},
+    # chosen on the validation files (docs/results.md; CHANGELOG.md, 2026-12-20 and 2026-12-21): the paper's 50
+    # epochs with a cosine schedule (validation WSADE 1.312 against 1.387 after 20), the residual output (the train
+    # default), and neighbours within 30 m rather than the store's 50 m (three seeds: 1.300 against 1.313, in half
+    # the training time); the paper's pedestrian loss weighting is the combination's class model, not the recipe's
+    recipe={"epochs": 50, "schedule": "cosine", "dec_output": "residual", "context_range": 30.0},
     reproduction=Reproduction(
         train="apolloscape/prediction_train",
         test_input="apolloscape/prediction_test/prediction_test.txt",
@@ -54,5 +55,6 @@ ENTRY = DatasetEntry(
         class_models={"pedestrian": {"type_weights": "wsade"}, "bicycle": {"type_weights": "wsade"}},
         class_seeds=(0, 1),
         rotations=8,
+        from_paper=("pedestrian",),  # "we separate the model for pedestrians by increasing the pedestrians' weight"
     ),
 )
