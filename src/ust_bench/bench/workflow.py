@@ -425,11 +425,13 @@ def train_combination(
         member = dataclasses.replace(cfg, seed=seed, **settings)
         if finished(run_dir):
             _check_kept(run_dir, member)
-        state = "kept (finished before)" if finished(run_dir) else "resuming" if interrupted(run_dir) else "training"
-        note(f"member {i}/{len(members)} {name}: {state} in {run_dir}")
-        result, _, _ = fit(member, raw, data, out=run_dir, map_dir=map_dir, resume=None, progress=progress,
-                           prepare=prepare, note=note)  # fmt: skip
-        best[name] = str(Path(result.best).resolve().relative_to(base.resolve()))
+            note(f"member {i}/{len(members)} {name}: kept (finished before) in {run_dir}")
+            result = finished_result(run_dir)
+        else:
+            note(f"member {i}/{len(members)} {name}: {'resuming' if interrupted(run_dir) else 'training'} in {run_dir}")
+            result, _, _ = fit(member, raw, data, out=run_dir, map_dir=map_dir, resume=None, progress=progress,
+                               prepare=prepare, note=note)  # fmt: skip
+        best[name] = f"{name}/checkpoints/{Path(result.best).name}"  # relative: the folder may move
     variants = {cls: variant_name(settings) for cls, settings in comb.class_models.items()}
     general = [best[f"general-s{s}"] for s in comb.seeds]
     written = {
