@@ -38,7 +38,6 @@ from ust_bench.bench.runner import (
 )
 from ust_bench.config import EvalConfig, TrainConfig, resolve_eval
 from ust_bench.data.datamodule import PointSetDataModule
-from ust_bench.data.entry import variant_name
 from ust_bench.data.spec import HELDOUT
 from ust_bench.datasets import get_dataset
 from ust_bench.models.decoders import DECODERS
@@ -432,14 +431,13 @@ def train_combination(
             result, _, _ = fit(member, raw, data, out=run_dir, map_dir=map_dir, resume=None, progress=progress,
                                prepare=prepare, note=note)  # fmt: skip
         best[name] = f"{name}/checkpoints/{Path(result.best).name}"  # relative: the folder may move
-    variants = {cls: variant_name(settings) for cls, settings in comb.class_models.items()}
-    general = [best[f"general-s{s}"] for s in comb.seeds]
+    general = [best[name] for name in comb.general_members()]
     written = {
         "dataset": cfg.dataset,
         "final_fit": cfg.final_fit,
         "checkpoint": general[0],
         "ensemble": general[1:],
-        "class_models": {cls: [best[f"{v}-s{s}"] for s in comb.class_seeds] for cls, v in variants.items()},
+        "class_models": {cls: [best[name] for name in names] for cls, names in comb.class_members().items()},
         "rotations": comb.rotations,
     }
     path = base / COMBINATION_FILE

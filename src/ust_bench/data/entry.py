@@ -342,23 +342,43 @@ class Combination:
     def variants(self) -> dict[str, Mapping[str, Any]]:
         """Variant name -> its settings beyond the recipe: ``general`` (none), then one per distinct class-model
         setting, named by it (``type_weights-wsade``)."""
-        out: dict[str, Mapping[str, Any]] = {"general": {}}
+        out: dict[str, Mapping[str, Any]] = {GENERAL: {}}
         for settings in self.class_models.values():
             out.setdefault(variant_name(settings), settings)
         return out
 
     def members(self) -> list[tuple[str, int, Mapping[str, Any]]]:
-        """Every run to train, in order: (run name ``<variant>-s<seed>``, seed, settings beyond the recipe)."""
+        """Every run to train, in order: (its :func:`member_name`, seed, settings beyond the recipe)."""
         return [
-            (f"{name}-s{seed}", seed, settings)
+            (member_name(name, seed), seed, settings)
             for name, settings in self.variants().items()
-            for seed in (self.seeds if name == "general" else self.class_seeds)
+            for seed in (self.seeds if name == GENERAL else self.class_seeds)
         ]
+
+    def class_members(self) -> dict[str, list[str]]:
+        """Metric class -> the member names of its models, in seed order."""
+        return {
+            cls: [member_name(variant_name(settings), s) for s in self.class_seeds]
+            for cls, settings in self.class_models.items()
+        }
+
+    def general_members(self) -> list[str]:
+        """The member names of the general models, in seed order."""
+        return [member_name(GENERAL, s) for s in self.seeds]
+
+
+#: The variant of a combination's general models: the recipe as is.
+GENERAL = "general"
 
 
 def variant_name(settings: Mapping[str, Any]) -> str:
     """A run-name part for settings beyond the recipe: ``{"type_weights": "wsade"}`` -> ``type_weights-wsade``."""
-    return "-".join(f"{k}-{v}" for k, v in sorted(settings.items())) or "general"
+    return "-".join(f"{k}-{v}" for k, v in sorted(settings.items())) or GENERAL
+
+
+def member_name(variant: str, seed: int) -> str:
+    """A combination member's run folder: ``<variant>-s<seed>``."""
+    return f"{variant}-s{seed}"
 
 
 @dataclass(frozen=True)
