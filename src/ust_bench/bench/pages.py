@@ -118,8 +118,9 @@ def render_block(spec: BlockSpec, records_dir: Path) -> str:
     elif spec.levers:
         from ust_bench.bench.levers import levers_table
 
-        chosen = spec.select(read_records(spec.dataset, records_dir))
-        found = levers_table(entry, chosen, spec.split or "val")
+        every = read_records(spec.dataset, records_dir)  # every split's: a model's training seconds, once
+        found = levers_table(entry, every, spec.split or "val")
+        chosen = [r for r in every if r.get("split") == (spec.split or "val")]
         table = to_markdown(found) if found is not None else "_No records yet._\n"
     elif spec.ablation is not None:
         from ust_bench.bench.ablate import ABLATIONS, ablation_table
