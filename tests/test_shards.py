@@ -172,6 +172,25 @@ def test_cache_key_changes_with_spec_and_source_files(raw_dir: Path, tmp_path: P
     assert not reused and d2 != d1
 
 
+def test_the_same_content_with_a_new_mtime_or_an_edit_of_the_same_size(raw_dir: Path, tmp_path: Path) -> None:
+    """The key follows content: files copied or mounted again (new mtimes) keep their prepared data, and an edit
+    that keeps the size is a new cache."""
+    splits = splits_of(raw_dir)
+    files = apolloscape.discover(raw_dir)
+    root = tmp_path / "c"
+    d1, _, _ = prepare(APOLLOSCAPE, apolloscape.read, splits, root, WindowParams())
+    key = cache_key(APOLLOSCAPE, WindowParams(), splits)
+    for f in files:
+        st = f.stat()
+        os.utime(f, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
+    assert cache_key(APOLLOSCAPE, WindowParams(), splits) == key
+    d2, _, reused = prepare(APOLLOSCAPE, apolloscape.read, splits, root, WindowParams())
+    assert reused and d2 == d1
+    text = files[0].read_text()
+    files[0].write_text(text.replace("1", "2", 1))  # one digit: the same size, another content
+    assert files[0].stat().st_size == len(text.encode()) and cache_key(APOLLOSCAPE, WindowParams(), splits) != key
+
+
 def test_cache_key_changes_with_split_assignment(raw_dir: Path, tmp_path: Path) -> None:
     """The same files split differently are a different prepared dataset (the key hashes split -> files)."""
     files = apolloscape.discover(raw_dir)

@@ -26,6 +26,7 @@ raw files give the same samples whether they are read from a directory or from a
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import io
 import lzma
 import os
@@ -164,18 +165,21 @@ def sort_sources(sources: Iterable[Source]) -> list[Source]:
 
 
 def identity(src: Source, dirs: dict[Path, Path] | None = None) -> dict[str, Any]:
-    """What the cache key and the manifest record of a source: path, size and mtime; for a member the archive's
-    resolved path with the member's name, the member's size, and the archive's size and mtime.
+    """What the cache key and the manifest record of a source: path, size and a digest of its content; for a member
+    the archive's resolved path with the member's name, the member's size, and the archive's size and digest.
 
-    ``dirs`` caches resolved folders across the calls of one listing (a prepare stats thousands of files in a few
-    folders); a file that is itself a link is always resolved whole.
+    The content, not the mtime, so that the same files copied or mounted again (a new mtime) keep their prepared
+    data and their results' data identity; the digest is computed once per file version in a process
+    (:func:`content_digest`). ``dirs`` caches resolved folders across the calls of one listing (a prepare stats
+    thousands of files in a few folders); a file that is itself a link is always resolved whole.
     """
     if isinstance(src, ArchiveMember):
-        st = Path(src.archive).stat()
+        archive = Path(src.archive)
+        st = archive.stat()
         return {
-            "path": f"{Path(src.archive).resolve()}{SEP}{src.member}",
+            "path": f"{archive.resolve()}{SEP}{src.member}",
             "size": src.size,
-            "mtime_ns": st.st_mtime_ns,
+            "sha256": content_digest(str(archive.resolve()), st.st_size, st.st_mtime_ns),
             "archive_size": st.st_size,
         }
     path = Path(src)
@@ -186,7 +190,22 @@ def identity(src: Source, dirs: dict[Path, Path] | None = None) -> dict[str, Any
         if path.parent not in dirs:
             dirs[path.parent] = path.parent.resolve()
         resolved = dirs[path.parent] / path.name
-    return {"path": str(resolved), "size": st.st_size, "mtime_ns": st.st_mtime_ns}
+    return {
+        "path": str(resolved),
+        "size": st.st_size,
+        "sha256": content_digest(str(resolved), st.st_size, st.st_mtime_ns),
+    }
+
+
+@lru_cache(maxsize=65536)
+def content_digest(path: str, size: int, mtime_ns: int) -> str:
+    """The first 16 hex digits of the SHA-256 of a file's bytes, memoised per (path, size, mtime): an archive of
+    thousands of members is read once, and a rewritten file is read again."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()[:16]
 
 
 # ----------------------------------------------------------------------------------------------------------------

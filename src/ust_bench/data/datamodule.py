@@ -215,7 +215,7 @@ class PointSetDataModule(L.LightningDataModule):
         if not self.has_maps():
             return fold | {"maps": None}
         maps: Any = "beside-scenarios"
-        if self.map_dir is not None:  # the map files themselves (path, size, mtime): an edited map is a new cache
+        if self.map_dir is not None:  # the map files themselves (path, size, digest): an edited map is a new cache
             maps = (
                 source_identity(sorted(p for p in self.map_dir.iterdir() if p.is_file()))
                 if self.map_dir.is_dir()

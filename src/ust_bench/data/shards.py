@@ -6,8 +6,8 @@ Layout of one prepared dataset (``<cache_root>/<dataset>/v<SCHEMA_VERSION>-<hash
     <split>/part-00000.parquet   one row per sample (schema.sample_schema), row groups of ``ROW_GROUP`` samples
 
 The hash covers the schema version, the dataset, every conversion parameter and the identity (path, size,
-mtime) of every source file (for an archive member: the archive's, plus the member's name and size), so changing
-any of them never reuses a stale cache. Everything is first written to a sibling temporary directory that is
+content digest) of every source file (for an archive member: the archive's, plus the member's name and size), so
+changing any of them never reuses a stale cache, and the same files mounted again with new mtimes keep theirs. Everything is first written to a sibling temporary directory that is
 renamed into place only when complete: an interrupted prepare leaves no directory that looks prepared, and
 preparing the same input again is a no-op. A prepare killed outright (``kill -9``) cannot clean up its staging
 directory; the next prepare of the same dataset removes it once its process is gone (:func:`sweep_stale`).
@@ -98,7 +98,7 @@ def to_table(arrays: SampleArrays, spec: DatasetSpec, first_id: int = 0) -> pa.T
 
 
 def source_identity(files: Iterable[Source]) -> list[dict[str, Any]]:
-    """Path, size and mtime of each source (:func:`~ust_bench.data.archives.identity`): what the cache key and the
+    """Path, size and content digest of each source (:func:`~ust_bench.data.archives.identity`): what the cache key and the
     manifest record."""
     dirs: dict[Path, Path] = {}
     return [identity(p, dirs) for p in files]
@@ -123,7 +123,7 @@ def cache_key(
     identities: dict[Source, dict[str, Any]] | None = None,
 ) -> str:
     """A hash of everything a prepared dataset depends on: schema, spec, parameters, and which source file (with
-    its size and mtime) goes to which split. ``identities`` may give the sources' identities already taken."""
+    its size and content digest) goes to which split. ``identities`` may give the sources' identities already taken."""
     if identities is not None:
         ident: dict[str, Any] = {s: [identities[p] for p in sort_sources(ps)] for s, ps in sorted(splits.items())}
     else:
