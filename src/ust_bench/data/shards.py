@@ -7,10 +7,11 @@ Layout of one prepared dataset (``<cache_root>/<dataset>/v<SCHEMA_VERSION>-<hash
 
 The hash covers the schema version, the dataset, every conversion parameter and the identity (path, size,
 content digest) of every source file (for an archive member: the archive's, plus the member's name and size), so
-changing any of them never reuses a stale cache, and the same files mounted again with new mtimes keep theirs. Everything is first written to a sibling temporary directory that is
-renamed into place only when complete: an interrupted prepare leaves no directory that looks prepared, and
-preparing the same input again is a no-op. A prepare killed outright (``kill -9``) cannot clean up its staging
-directory; the next prepare of the same dataset removes it once its process is gone (:func:`sweep_stale`).
+changing any of them never reuses a stale cache, and the same files mounted again with new mtimes keep theirs.
+Everything is first written to a sibling temporary directory that is renamed into place only when complete: an
+interrupted prepare leaves no directory that looks prepared, and preparing the same input again is a no-op. A
+prepare killed outright (``kill -9``) cannot clean up its staging directory; the next prepare of the same dataset
+removes it once its process is gone (:func:`sweep_stale`).
 
 ``prepare`` reads the sources on every core (:func:`~ust_bench.data.pool.ordered_map`): workers read and window
 one source each, the parent writes their results in source order, so the shards are the same, byte for byte, for
@@ -98,8 +99,8 @@ def to_table(arrays: SampleArrays, spec: DatasetSpec, first_id: int = 0) -> pa.T
 
 
 def source_identity(files: Iterable[Source]) -> list[dict[str, Any]]:
-    """Path, size and content digest of each source (:func:`~ust_bench.data.archives.identity`): what the cache key and the
-    manifest record."""
+    """Path, size and content digest of each source (:func:`~ust_bench.data.archives.identity`): what the cache key
+    and the manifest record."""
     dirs: dict[Path, Path] = {}
     return [identity(p, dirs) for p in files]
 
