@@ -16,7 +16,7 @@ from typing import Any, Final
 
 from rich.table import Table
 
-from ust_bench.bench.tables import data_identity, fmt, latest_by_model
+from ust_bench.bench.tables import compatible, data_identity, fmt, latest_by_model, run_settings
 from ust_bench.config import TrainConfig
 from ust_bench.data.entry import DatasetEntry
 
@@ -75,9 +75,10 @@ def _seconds(row: dict[str, Any], chosen: list[dict[str, Any]], known: dict[str,
     the sum over its models; ``-`` where a model's time is not recorded (``known``: checkpoint -> seconds, from
     every record that gives both)."""
     seeds = set(row.get("seeds") or [row.get("seed")])
+    settings = run_settings(row)
     pooled = [
         r for r in chosen if r.get("model") == row.get("model") and data_identity(r) == row["data_id"]
-        and r.get("seed") in seeds
+        and r.get("seed") in seeds and compatible(run_settings(r), settings)
     ]  # fmt: skip
     totals = [sum(known[p] for p in _models(r)) if all(p in known for p in _models(r)) else None for r in pooled]
     if not totals or None in totals:

@@ -117,7 +117,7 @@ def latest_by_model(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
         s = run_settings(r)
         base = (r.get("model", "?"), r.get("split", "?"), data_identity(r))
         # the same run when every setting both record agrees: a record that predates a setting does not split it
-        n = next((k[3] for k in settings if k[:3] == base and _compatible(settings[k], s)), None)
+        n = next((k[3] for k in settings if k[:3] == base and compatible(settings[k], s)), None)
         key = (*base, len(settings) if n is None else n)
         latest.setdefault(key, {})[r.get("seed")] = r  # oldest first: the newest of each seed stays
         settings[key] = settings.get(key, {}) | s
@@ -134,7 +134,7 @@ def latest_by_model(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return rows
 
 
-def _compatible(a: dict[str, Any], b: dict[str, Any]) -> bool:
+def compatible(a: dict[str, Any], b: dict[str, Any]) -> bool:
     """Whether two runs' settings agree on every setting both record."""
     return all(_canonical(a[k]) == _canonical(b[k]) for k in a.keys() & b.keys())
 
