@@ -117,6 +117,9 @@ class TrainConfig:
         return cls(**{k: v for k, v in values.items() if k in known})
 
 
+#: The TrainConfig fields that say where a run trains (Lightning's hardware), not what it learns.
+HARDWARE_FIELDS: Final[tuple[str, ...]] = ("devices", "num_nodes", "strategy")
+
 #: The TrainConfig fields that are ``Forecaster`` hyper-parameters as they stand (the others are resolved against
 #: the data first: type weights, context range, modes, fold; or drive the Trainer).
 MODEL_FIELDS: Final[tuple[str, ...]] = (

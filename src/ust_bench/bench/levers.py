@@ -26,7 +26,7 @@ BEYOND: Final[str] = "beyond the paper"
 
 def record_levers(record: dict[str, Any], entry: DatasetEntry) -> list[tuple[str, str]]:
     """What a record's model adds to the plain model: ``(lever, whose)`` pairs, in a fixed order (empty: the plain
-    model itself). A model without a point-set context (range 0) or another network is not a lever row: None."""
+    model itself; :func:`is_lever_row` says which records are rows at all)."""
     hp = record.get("hparams") or {}
     config = hp.get("run_config") or {}
     comb = entry.combination

@@ -19,6 +19,7 @@ from typing import Any, Final
 
 from rich.table import Table
 
+from ust_bench.config import HARDWARE_FIELDS
 from ust_bench.data.entry import Column, FoldTable, PaperTable
 
 
@@ -59,7 +60,7 @@ ABLATION_ONLY: tuple[str, ...] = ("features", "iterations")
 #: table each), the fold (the split names it: one run per fold is one row of a fold table), the hardware it ran
 #: on, the metrics it logged, the nested copy of the settings, and the loss weights (the model's name says them).
 _NOT_SETTINGS: Final[frozenset[str]] = frozenset(
-    {"seed", "dataset", "fold", "devices", "num_nodes", "strategy", "metrics", "run_config", "type_weights"}
+    {"seed", "dataset", "fold", *HARDWARE_FIELDS, "metrics", "run_config", "type_weights"}
 )
 #: Record fields beside ``hparams`` that are settings of the scored run: the training length ``ablate`` records,
 #: the training data where a record names it, and a robustness record's perturbation.

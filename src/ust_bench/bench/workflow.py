@@ -36,7 +36,7 @@ from ust_bench.bench.runner import (
     split_label,
     train,
 )
-from ust_bench.config import EvalConfig, TrainConfig, resolve_eval
+from ust_bench.config import HARDWARE_FIELDS, EvalConfig, TrainConfig, resolve_eval
 from ust_bench.data.datamodule import PointSetDataModule
 from ust_bench.data.spec import HELDOUT
 from ust_bench.datasets import get_dataset
@@ -445,15 +445,11 @@ def train_combination(
     return path
 
 
-#: Settings that change where a run trains, not what it learns: a kept member may differ in them.
-_HARDWARE: Final = ("devices", "num_nodes", "strategy")
-
-
 def _check_kept(run_dir: Path, cfg: TrainConfig) -> None:
     """Refuse a finished run directory that was trained with other settings than the member it stands for."""
     trained = json.loads((run_dir / "run.json").read_text()).get("config", {})
     for key, value in cfg.to_dict().items():
-        if key not in _HARDWARE and trained.get(key) != value:
+        if key not in HARDWARE_FIELDS and trained.get(key) != value:  # where it trained may differ
             raise ValueError(
                 f"{run_dir}: trained with {key}={trained.get(key)!r}, not this combination's {value!r}; "
                 "give another --out or the same settings"

@@ -174,12 +174,12 @@ def identity(src: Source, dirs: dict[Path, Path] | None = None) -> dict[str, Any
     thousands of files in a few folders); a file that is itself a link is always resolved whole.
     """
     if isinstance(src, ArchiveMember):
-        archive = Path(src.archive)
+        archive = Path(src.archive).resolve()
         st = archive.stat()
         return {
-            "path": f"{archive.resolve()}{SEP}{src.member}",
+            "path": f"{archive}{SEP}{src.member}",
             "size": src.size,
-            "sha256": content_digest(str(archive.resolve()), st.st_size, st.st_mtime_ns),
+            "sha256": content_digest(str(archive), st.st_size, st.st_mtime_ns),
             "archive_size": st.st_size,
         }
     path = Path(src)
