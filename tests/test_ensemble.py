@@ -235,6 +235,9 @@ def test_train_combination_trains_each_member_once_and_eval_and_predict_take_it(
     row = next(line for line in levers.splitlines() if line.startswith(f"| {name} | pedestrian model, ensemble of 2 |"))
     beyond = "bicycle model, ensemble of 2; seed ensemble of 3; rotation averaging, 8 angles; neighbours within 30 m"
     assert f"| {beyond}; 1 epochs | 5 |" in row  # the recipe's range; the test's 1 epoch is not the recipe's 50
+    runs = [json.loads(p.read_text())["seconds"] for p in out.glob("*/run.json")]
+    assert sorted(read_records("apolloscape")[-1]["member_seconds"].values()) == sorted(runs)
+    assert row.endswith(f"| {sum(runs):,.0f} |")  # the five members' training seconds, summed
 
     test_input = next(raw.glob("*.txt"))
     sub = CliRunner().invoke(app, ["predict", "apolloscape", "--combination", str(out / "combination.json"),

@@ -168,7 +168,8 @@ def test_a_record_that_predates_a_setting_does_not_split_its_row() -> None:
 def test_the_levers_table_reads_each_lever_from_the_record_and_compares_with_the_plain_model() -> None:
     """``bench/levers.py``: the plain recipe model first, every other UST row with what it adds (the pedestrian
     model the paper's, the rest beyond it), its model count, its change against the plain row, and the training
-    seconds of all its models looked up by checkpoint; the context control and other networks are no lever rows."""
+    seconds of all its models, looked up by checkpoint or read from its record; the context control and other
+    networks are no lever rows."""
     from ust_bench.bench.levers import levers_table
 
     entry = DATASETS["apolloscape"]
@@ -185,16 +186,25 @@ def test_the_levers_table_reads_each_lever_from_the_record_and_compares_with_the
     near["hparams"] = near["hparams"] | {"context_range": 30.0, "width": 192}
     control = trained(50, 0, 1.0) | {"model": "UST without context"}
     control["hparams"] = control["hparams"] | {"context_range": 0.0}
-    table = levers_table(entry, [*plain, ped, combo, near, control], "val")
+    fitted = {"ff/g0.ckpt": 200.0, "ff/g1.ckpt": 210.0, "ff/p0.ckpt": 90.0}  # members no other record scores
+    final = trained(50, 0, 1.35) | {
+        "model": "UST final fit (ensemble of 2) +pedestrian model",
+        "checkpoint": "ff/g0.ckpt",
+        "ensemble": ["ff/g0.ckpt", "ff/g1.ckpt"],
+        "class_models": {"pedestrian": ["ff/p0.ckpt"]},
+        "member_seconds": fitted,
+    }
+    table = levers_table(entry, [*plain, ped, combo, near, control, final], "val")
     assert table is not None
     header, rows = table_rows(table)
     assert header[:4] == ["row", "the paper's", "beyond the paper", "models"]
     by_name = {r[0]: r for r in rows}
     assert rows[0][0] == "UST (plain)" and rows[0][4] == "1.305 ± 0.007" and rows[0][6] == "100-101"
-    assert "UST without context" not in by_name and len(rows) == 4
+    assert "UST without context" not in by_name and len(rows) == 5
     c = by_name["UST (ensemble of 2) +pedestrian model +rot-avg 8"]
     assert c[1] == "pedestrian model" and c[2] == "seed ensemble of 2; rotation averaging, 8 angles"
     assert c[3] == "3" and c[5] == f"{100 * (1.155 / 1.305 - 1):+.1f} %" and c[6] == "251"  # 100 + 101 + 50
     assert by_name["UST (w)"][1] == "class-weighted loss (wsade)" and by_name["UST (w)"][6] == "50"
     assert by_name["UST-30"][2] == "neighbours within 30 m; width 192"
-    assert [r[0] for r in rows[1:]] == ["UST (ensemble of 2) +pedestrian model +rot-avg 8", "UST (w)", "UST-30"]
+    assert by_name["UST final fit (ensemble of 2) +pedestrian model"][6] == "500"  # its record's member seconds
+    assert [r[0] for r in rows[1:4]] == ["UST (ensemble of 2) +pedestrian model +rot-avg 8", "UST (w)", "UST-30"]

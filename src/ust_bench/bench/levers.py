@@ -73,7 +73,7 @@ def _models(record: dict[str, Any]) -> list[str]:
 def _seconds(row: dict[str, Any], chosen: list[dict[str, Any]], known: dict[str, float]) -> str:
     """A row's training time: the seconds of its model (a range over the seeds it pools), or for a combination
     the sum over its models; ``-`` where a model's time is not recorded (``known``: checkpoint -> seconds, from
-    every record that gives both)."""
+    every record that gives both, and the members' seconds a combination's record carries)."""
     seeds = set(row.get("seeds") or [row.get("seed")])
     settings = run_settings(row)
     pooled = [
@@ -99,6 +99,8 @@ def levers_table(entry: DatasetEntry, records: list[dict[str, Any]], split: str)
     base = (plain or {}).get("metrics", {}).get(primary)
     rows.sort(key=lambda r: (r is not plain, float(r.get("metrics", {}).get(primary, float("inf")))))
     known = {r["checkpoint"]: r["train_seconds"] for r in records if r.get("checkpoint") and r.get("train_seconds")}
+    for r in records:  # a combination's record carries its members' seconds
+        known |= r.get("member_seconds") or {}
     t = Table(title=f"{entry.name} {split}: the levers beside the plain model ({primary})")
     for col in ("row", PAPER, BEYOND, "models", primary, "vs plain", "train s, all its models"):
         t.add_column(col, justify="right" if col in (primary, "vs plain", "models") else "left")

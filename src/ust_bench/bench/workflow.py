@@ -188,8 +188,9 @@ def combine(model: Any, name: str, info: dict[str, Any], ecfg: EvalConfig) -> tu
 
     if (ecfg.ensemble or ecfg.class_models) and "checkpoint" not in info:
         raise ValueError("--ensemble and --class-model combine checkpoints with --checkpoint's: give a checkpoint")
+    seconds = {info["checkpoint"]: info["train_seconds"]} if info.get("train_seconds") else {}
     if ecfg.ensemble:
-        members = [model, *(_member(path, info, ecfg.dataset) for path in ecfg.ensemble)]
+        members = [model, *(_member(path, info, ecfg.dataset, seconds) for path in ecfg.ensemble)]
         model = SeedEnsemble(members)
         name += f" (ensemble of {len(members)})"
         info = info | {"ensemble": [info["checkpoint"], *(str(Path(p).resolve()) for p in ecfg.ensemble)]}
@@ -202,7 +203,7 @@ def combine(model: Any, name: str, info: dict[str, Any], ecfg: EvalConfig) -> tu
                 valid = ", ".join(classes) or "none: this dataset has no metric classes"
                 raise ValueError(f"--class-model {pair!r}: give CLASS=CKPT with CLASS one of {valid}")
             chosen[cls] = [str(Path(p).resolve()) for p in given.split(",")]
-            nets = [_member(path, info, ecfg.dataset) for path in chosen[cls]]
+            nets = [_member(path, info, ecfg.dataset, seconds) for path in chosen[cls]]
             by_class.append((classes[cls][0], nets[0] if len(nets) == 1 else SeedEnsemble(nets)))
             name += f" +{cls} model" + (f" (ensemble of {len(nets)})" if len(nets) > 1 else "")
         model = ByClass(model, by_class)
@@ -211,11 +212,14 @@ def combine(model: Any, name: str, info: dict[str, Any], ecfg: EvalConfig) -> tu
         model = RotationAveraged(model, ecfg.rotations)
         name += f" +rot-avg {ecfg.rotations}"
         info = info | {"rotations": ecfg.rotations}
+    if ecfg.ensemble or ecfg.class_models:
+        info = info | {"member_seconds": seconds}
     return model, name, info
 
 
-def _member(path: str, info: dict[str, Any], dataset: str) -> Any:
-    """A further checkpoint of a combination, refused unless windowed as ``info``'s: the members share one data."""
+def _member(path: str, info: dict[str, Any], dataset: str, seconds: dict[str, float]) -> Any:
+    """A further checkpoint of a combination, refused unless windowed as ``info``'s: the members share one data;
+    its training seconds, where its run recorded them, go into ``seconds`` (checkpoint -> seconds)."""
     from ust_bench.bench.inventory import check_checkpoint
     from ust_bench.bench.runner import load_predictor
 
@@ -224,6 +228,8 @@ def _member(path: str, info: dict[str, Any], dataset: str) -> Any:
     net, _, net_info = load_predictor(Path(path), None, spec.hist_steps, spec.fut_steps)
     if _windowing(net_info["hparams"]) != _windowing(info["hparams"]):
         raise ValueError(f"{path}: windowed differently from {info['checkpoint']}; a combination shares its data")
+    if net_info.get("train_seconds"):
+        seconds[net_info["checkpoint"]] = net_info["train_seconds"]
     return net
 
 
