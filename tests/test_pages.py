@@ -47,11 +47,13 @@ def test_publish_is_portable_and_idempotent(tmp_path: Path) -> None:
         "checkpoint": f"{home}/runs/ust/checkpoints/best.ckpt",
         "submission": str(sub),
         "metrics": {"wsade": 1.2},
+        "member_seconds": {f"{home}/runs/ust/checkpoints/best.ckpt": 100.0},
     }
     out = tmp_path / "records"
     [added] = publish([record], out, data_root=data_root, home=home)
     assert added["data"] == "$UST_BENCH_DATA/apolloscape/prediction_test/prediction_test.txt"
     assert added["checkpoint"] == "$UST_BENCH_HOME/runs/ust/checkpoints/best.ckpt"
+    assert added["member_seconds"] == {added["checkpoint"]: 100.0}  # keys that are paths too
     assert added["date"] == "2026-12-20 10:00"
     assert (out / added["submission"] / "prediction_result.txt").read_text() == "1 2 3\n"
     assert publish([record], out, data_root=data_root, home=home) == []  # already there

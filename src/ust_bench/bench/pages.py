@@ -172,7 +172,7 @@ def _portable(value: Any, prefixes: list[tuple[str, str]]) -> Any:
             value = re.sub(re.escape(prefix) + r"(?=$|[/,;\s])", lambda _, v=var: v, value)
         return value
     if isinstance(value, dict):
-        return {k: _portable(v, prefixes) for k, v in value.items()}
+        return {_portable(k, prefixes): _portable(v, prefixes) for k, v in value.items()}  # keys: member paths
     if isinstance(value, list):
         return [_portable(v, prefixes) for v in value]
     return value
