@@ -213,6 +213,7 @@ def test_train_combination_trains_each_member_once_and_eval_and_predict_take_it(
         info = json.loads(CliRunner().invoke(app, ["info", str(out / name), "--json"]).stdout)
         assert info["config"]["seed"] == seed
         assert info["config"]["type_weights"] == settings.get("type_weights", "none"), name
+        assert info["config"]["n_layers"] == settings.get("n_layers", DATASETS["apolloscape"].recipe["n_layers"]), name
     stamps = {p: p.stat().st_mtime_ns for p in out.glob("*/run.json")}
     again = CliRunner().invoke(app, train)
     assert again.exit_code == 0 and again.output.count("kept (finished before)") == len(members)
@@ -230,14 +231,16 @@ def test_train_combination_trains_each_member_once_and_eval_and_predict_take_it(
     by_hand = CliRunner().invoke(app, explicit)
     assert json.loads(by_hand.stdout) == json.loads(by_file.stdout)
     assert read_records("apolloscape")[-1]["model"] == name
-    assert name == "UST-30 (ensemble of 3) +pedestrian model (ensemble of 2) +bicycle model (ensemble of 2) +rot-avg 8"
+    assert name == "UST-30 +pedestrian model (ensemble of 2) +bicycle model (ensemble of 2) +rot-avg 8"
     levers = CliRunner().invoke(app, ["table", "apolloscape", "--markdown"]).stdout
-    row = next(line for line in levers.splitlines() if line.startswith(f"| {name} | pedestrian model, ensemble of 2 |"))
-    beyond = "bicycle model, ensemble of 2; seed ensemble of 3; rotation averaging, 8 angles; neighbours within 30 m"
-    assert f"| {beyond}; 1 epochs | 5 |" in row  # the recipe's range; the test's 1 epoch is not the recipe's 50
+    assert read_records("apolloscape")[-1]["class_sizes"] == {"pedestrian": {"n_layers": 2}, "bicycle": {"n_layers": 2}}
+    paper = "pedestrian model (2 layers), ensemble of 2"  # the class models' own depth, not the general model's
+    row = next(line for line in levers.splitlines() if line.startswith(f"| {name} | {paper} |"))
+    beyond = "bicycle model (2 layers), ensemble of 2; rotation averaging, 8 angles; neighbours within 30 m; 3 layers"
+    assert f"| {beyond}; 1 epochs | 3 |" in row  # the recipe's range; the test's 1 epoch is not the recipe's 50
     runs = [json.loads(p.read_text())["seconds"] for p in out.glob("*/run.json")]
     assert sorted(read_records("apolloscape")[-1]["member_seconds"].values()) == sorted(runs)
-    assert row.endswith(f"| {sum(runs):,.0f} |")  # the five members' training seconds, summed
+    assert row.endswith(f"| {sum(runs):,.0f} |")  # the three members' training seconds, summed
 
     test_input = next(raw.glob("*.txt"))
     sub = CliRunner().invoke(app, ["predict", "apolloscape", "--combination", str(out / "combination.json"),

@@ -120,6 +120,9 @@ class TrainConfig:
 #: The TrainConfig fields that say where a run trains (Lightning's hardware), not what it learns.
 HARDWARE_FIELDS: Final[tuple[str, ...]] = ("devices", "num_nodes", "strategy")
 
+#: The TrainConfig fields that size the network (the paper gives them for Argoverse only).
+SIZE_FIELDS: Final[tuple[str, ...]] = ("width", "n_layers", "hidden")
+
 #: The TrainConfig fields that are ``Forecaster`` hyper-parameters as they stand (the others are resolved against
 #: the data first: type weights, context range, modes, fold; or drive the Trainer).
 MODEL_FIELDS: Final[tuple[str, ...]] = (

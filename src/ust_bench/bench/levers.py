@@ -17,7 +17,7 @@ from typing import Any, Final
 from rich.table import Table
 
 from ust_bench.bench.tables import compatible, data_identity, fmt, latest_by_model, run_settings
-from ust_bench.config import TrainConfig
+from ust_bench.config import SIZE_FIELDS, TrainConfig
 from ust_bench.data.entry import DatasetEntry
 
 PAPER: Final[str] = "the paper's"
@@ -36,8 +36,9 @@ def record_levers(record: dict[str, Any], entry: DatasetEntry) -> list[tuple[str
     if weights not in ("none", ""):  # the paper's where its own class model is a loss-weighted one
         out.append((f"class-weighted loss ({weights})", PAPER if from_paper else BEYOND))
     for cls, paths in sorted((record.get("class_models") or {}).items(), key=lambda kv: kv[0] not in from_paper):
+        sizes = ", ".join(_size(k, v) for k, v in (record.get("class_sizes") or {}).get(cls, {}).items())
         seeds = f", ensemble of {len(paths)}" if len(paths) > 1 else ""
-        out.append((f"{cls} model{seeds}", PAPER if cls in from_paper else BEYOND))
+        out.append((f"{cls} model" + (f" ({sizes})" if sizes else "") + seeds, PAPER if cls in from_paper else BEYOND))
     if record.get("ensemble"):
         out.append((f"seed ensemble of {len(record['ensemble'])}", BEYOND))
     if record.get("rotations", 1) > 1:
@@ -45,15 +46,21 @@ def record_levers(record: dict[str, Any], entry: DatasetEntry) -> list[tuple[str
     default_range = entry.store.default_context(entry.spec)
     if hp.get("context_range") not in (None, default_range):
         out.append((f"neighbours within {hp['context_range']:g} {entry.store.context_unit}", BEYOND))
-    for key, text in (("width", "width {}"), ("n_layers", "{} layers"), ("hidden", "decoder hidden {}")):
+    for key in SIZE_FIELDS:
         if key in hp and int(hp[key]) != getattr(TrainConfig, key):
-            out.append((text.format(hp[key]), BEYOND))
+            out.append((_size(key, hp[key]), BEYOND))
     epochs = hp.get("max_epochs")
     if epochs is not None and epochs != entry.recipe.get("epochs", TrainConfig.epochs):
         out.append((f"{epochs} epochs", BEYOND))
     if hp.get("final_fit"):
         out.append(("final fit on train + val", BEYOND))
     return out
+
+
+def _size(key: str, value: Any) -> str:
+    """A network size as a lever: ``width 192``, ``3 layers``, ``decoder hidden 64`` (a list: the members' values)."""
+    value = "/".join(map(str, value)) if isinstance(value, list) else value
+    return {"width": "width {}", "n_layers": "{} layers", "hidden": "decoder hidden {}"}[key].format(value)
 
 
 def is_lever_row(record: dict[str, Any]) -> bool:

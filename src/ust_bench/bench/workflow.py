@@ -36,7 +36,7 @@ from ust_bench.bench.runner import (
     split_label,
     train,
 )
-from ust_bench.config import HARDWARE_FIELDS, EvalConfig, TrainConfig, resolve_eval
+from ust_bench.config import HARDWARE_FIELDS, SIZE_FIELDS, EvalConfig, TrainConfig, resolve_eval
 from ust_bench.data.datamodule import PointSetDataModule
 from ust_bench.data.spec import HELDOUT
 from ust_bench.datasets import get_dataset
@@ -178,7 +178,8 @@ class Score:
 def combine(model: Any, name: str, info: dict[str, Any], ecfg: EvalConfig) -> tuple[Any, str, dict[str, Any]]:
     """The predictor an evaluation asks for: ``model`` averaged with the ``ecfg.ensemble`` checkpoints (windowed
     alike), the objects of each ``ecfg.class_models`` class predicted by that class's checkpoint, and all of it
-    averaged over ``ecfg.rotations`` rotations; its row name and description say so.
+    averaged over ``ecfg.rotations`` rotations; its row name and description say so (``class_sizes``: each class
+    model's sizes that differ from ``model``'s, e.g. ``{"pedestrian": {"n_layers": 2}}``).
 
     Raises:
         ValueError: an ensemble or class model without a checkpoint, a member windowed differently, a multimodal
@@ -190,24 +191,29 @@ def combine(model: Any, name: str, info: dict[str, Any], ecfg: EvalConfig) -> tu
         raise ValueError("--ensemble and --class-model combine checkpoints with --checkpoint's: give a checkpoint")
     seconds = {info["checkpoint"]: info["train_seconds"]} if info.get("train_seconds") else {}
     if ecfg.ensemble:
-        members = [model, *(_member(path, info, ecfg.dataset, seconds) for path in ecfg.ensemble)]
+        members = [model, *(_member(path, info, ecfg.dataset, seconds)[0] for path in ecfg.ensemble)]
         model = SeedEnsemble(members)
         name += f" (ensemble of {len(members)})"
         info = info | {"ensemble": [info["checkpoint"], *(str(Path(p).resolve()) for p in ecfg.ensemble)]}
     if ecfg.class_models:
         classes = dict(get_dataset(ecfg.dataset).spec.metric_classes or {})
-        by_class, chosen = [], {}
+        by_class, chosen, sizes = [], {}, {}
         for pair in ecfg.class_models:
             cls, sep, given = pair.partition("=")
             if not sep or cls not in classes:
                 valid = ", ".join(classes) or "none: this dataset has no metric classes"
                 raise ValueError(f"--class-model {pair!r}: give CLASS=CKPT with CLASS one of {valid}")
             chosen[cls] = [str(Path(p).resolve()) for p in given.split(",")]
-            nets = [_member(path, info, ecfg.dataset, seconds) for path in chosen[cls]]
+            loaded = [_member(path, info, ecfg.dataset, seconds) for path in chosen[cls]]
+            nets = [net for net, _ in loaded]
+            own = {k: info["hparams"].get(k, getattr(TrainConfig, k)) for k in SIZE_FIELDS}
+            differ = {k: sorted({hp.get(k, getattr(TrainConfig, k)) for _, hp in loaded}) for k in SIZE_FIELDS}
+            differ = {k: v[0] if len(v) == 1 else v for k, v in differ.items() if v != [own[k]]}
+            sizes |= {cls: differ} if differ else {}
             by_class.append((classes[cls][0], nets[0] if len(nets) == 1 else SeedEnsemble(nets)))
             name += f" +{cls} model" + (f" (ensemble of {len(nets)})" if len(nets) > 1 else "")
         model = ByClass(model, by_class)
-        info = info | {"class_models": chosen}
+        info = info | {"class_models": chosen} | ({"class_sizes": sizes} if sizes else {})
     if ecfg.rotations > 1:
         model = RotationAveraged(model, ecfg.rotations)
         name += f" +rot-avg {ecfg.rotations}"
@@ -217,9 +223,10 @@ def combine(model: Any, name: str, info: dict[str, Any], ecfg: EvalConfig) -> tu
     return model, name, info
 
 
-def _member(path: str, info: dict[str, Any], dataset: str, seconds: dict[str, float]) -> Any:
-    """A further checkpoint of a combination, refused unless windowed as ``info``'s: the members share one data;
-    its training seconds, where its run recorded them, go into ``seconds`` (checkpoint -> seconds)."""
+def _member(path: str, info: dict[str, Any], dataset: str, seconds: dict[str, float]) -> tuple[Any, dict[str, Any]]:
+    """A further checkpoint of a combination and its hyper-parameters, refused unless windowed as ``info``'s: the
+    members share one data; its training seconds, where its run recorded them, go into ``seconds`` (checkpoint ->
+    seconds)."""
     from ust_bench.bench.inventory import check_checkpoint
     from ust_bench.bench.runner import load_predictor
 
@@ -230,7 +237,7 @@ def _member(path: str, info: dict[str, Any], dataset: str, seconds: dict[str, fl
         raise ValueError(f"{path}: windowed differently from {info['checkpoint']}; a combination shares its data")
     if net_info.get("train_seconds"):
         seconds[net_info["checkpoint"]] = net_info["train_seconds"]
-    return net
+    return net, net_info["hparams"]
 
 
 def _windowing(hp: dict[str, Any]) -> tuple[Any, ...]:

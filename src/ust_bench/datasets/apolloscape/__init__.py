@@ -38,8 +38,10 @@ ENTRY = DatasetEntry(
     # chosen on the validation files (docs/results.md; CHANGELOG.md, 2026-12-20 and 2026-12-21): the paper's 50
     # epochs with a cosine schedule (validation WSADE 1.312 against 1.387 after 20), the residual output (the train
     # default), and neighbours within 30 m rather than the store's 50 m (three seeds: 1.300 against 1.313, in half
-    # the training time); the paper's pedestrian loss weighting is the combination's class model, not the recipe's
-    recipe={"epochs": 50, "schedule": "cosine", "dec_output": "residual", "context_range": 30.0},
+    # the training time), and three Linear-BN-ReLU blocks per stage rather than two (seed 0: 1.274 against 1.297,
+    # in 1.8x the training time); the paper's pedestrian loss weighting is the combination's class model, not the
+    # recipe's
+    recipe={"epochs": 50, "schedule": "cosine", "dec_output": "residual", "context_range": 30.0, "n_layers": 3},
     reproduction=Reproduction(
         train="apolloscape/prediction_train",
         test_input="apolloscape/prediction_test/prediction_test.txt",
@@ -47,12 +49,16 @@ ENTRY = DatasetEntry(
         baselines=("cv",),
         groups=("context", "models"),
     ),
-    # chosen on the validation files (docs/results.md, issue 20): three seeds of the recipe, the paper's separate
-    # pedestrian model (the recipe with the pedestrians' loss weight raised, two seeds) for the pedestrians and the
-    # bicycles, and 8-fold test-time rotation averaging
+    # chosen on the validation files (docs/results.md, issue 20): the recipe (seed 0) for the vehicles, the paper's
+    # separate pedestrian model (the pedestrians' loss weight raised, two seeds) for the pedestrians and the bicycles,
+    # and 8-fold test-time rotation averaging. The class models keep the two blocks per stage they were chosen at
+    # (three-block class models were not measured)
     combination=Combination(
-        seeds=(0, 1, 2),
-        class_models={"pedestrian": {"type_weights": "wsade"}, "bicycle": {"type_weights": "wsade"}},
+        seeds=(0,),
+        class_models={
+            "pedestrian": {"type_weights": "wsade", "n_layers": 2},
+            "bicycle": {"type_weights": "wsade", "n_layers": 2},
+        },
         class_seeds=(0, 1),
         rotations=8,
         from_paper=("pedestrian",),  # "we separate the model for pedestrians by increasing the pedestrians' weight"
