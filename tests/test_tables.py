@@ -193,6 +193,7 @@ def test_the_levers_table_reads_each_lever_from_the_record_and_compares_with_the
         "ensemble": ["ff/g0.ckpt", "ff/g1.ckpt"],
         "class_models": {"pedestrian": ["ff/p0.ckpt"]},
         "member_seconds": fitted,
+        "class_sizes": {"pedestrian": {"width": 64}},  # its class model sized otherwise than its general model
     }
     table = levers_table(entry, [*plain, ped, combo, near, control, final], "val")
     assert table is not None
@@ -207,4 +208,5 @@ def test_the_levers_table_reads_each_lever_from_the_record_and_compares_with_the
     assert by_name["UST (w)"][1] == "class-weighted loss (wsade)" and by_name["UST (w)"][6] == "50"
     assert by_name["UST-30"][2] == "neighbours within 30 m; width 192"
     assert by_name["UST final fit (ensemble of 2) +pedestrian model"][6] == "500"  # its record's member seconds
+    assert by_name["UST final fit (ensemble of 2) +pedestrian model"][1] == "pedestrian model (width 64)"
     assert [r[0] for r in rows[1:4]] == ["UST (ensemble of 2) +pedestrian model +rot-avg 8", "UST (w)", "UST-30"]
