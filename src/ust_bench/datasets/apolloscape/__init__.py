@@ -38,8 +38,8 @@ ENTRY = DatasetEntry(
     # chosen on the validation files (docs/results.md; CHANGELOG.md, 2026-12-20 and 2026-12-21): the paper's 50
     # epochs with a cosine schedule (validation WSADE 1.312 against 1.387 after 20), the residual output (the train
     # default), and neighbours within 30 m rather than the store's 50 m (three seeds: 1.300 against 1.313, in half
-    # the training time), and three Linear-BN-ReLU blocks per stage rather than two (seed 0: 1.274 against 1.297,
-    # in 1.8x the training time); the paper's pedestrian loss weighting is the combination's class model, not the
+    # the training time), and three Linear-BN-ReLU blocks per stage rather than two (seeds 0 and 1: 1.272 against
+    # 1.300, in 1.8x the training time); the paper's pedestrian loss weighting is the combination's class model, not the
     # recipe's
     recipe={"epochs": 50, "schedule": "cosine", "dec_output": "residual", "context_range": 30.0, "n_layers": 3},
     reproduction=Reproduction(
