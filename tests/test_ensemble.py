@@ -258,3 +258,18 @@ def test_train_combination_trains_each_member_once_and_eval_and_predict_take_it(
         bad = CliRunner().invoke(app, argv)
         assert bad.exit_code == 2 and says in bad.output, (argv, bad.output)
         assert len(bad.output.strip().splitlines()) == 1
+
+
+def test_a_class_models_sizes_name_only_what_differs_from_the_general_model() -> None:
+    """``class_sizes`` of a combination's record: a size the class models share with the general model is left
+    out, one they agree on is its value, one they disagree on their sorted values (a missing size is the
+    default); the levers table writes the last as ``2/3 layers``."""
+    from ust_bench.bench.levers import _size
+    from ust_bench.bench.workflow import _other_sizes
+
+    own = {"width": 128, "n_layers": 3, "hidden": 128}
+    assert _other_sizes(own, [own, dict(own)]) == {}
+    assert _other_sizes(own, [{"n_layers": 2}]) == {"n_layers": 2}  # width and hidden: the defaults, as own's
+    mixed = _other_sizes(own, [{"width": 128, "n_layers": 3}, {"width": 64, "n_layers": 2}])
+    assert mixed == {"width": [64, 128], "n_layers": [2, 3]}
+    assert [_size(k, v) for k, v in mixed.items()] == ["width 64/128", "2/3 layers"]

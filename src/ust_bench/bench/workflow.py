@@ -206,10 +206,8 @@ def combine(model: Any, name: str, info: dict[str, Any], ecfg: EvalConfig) -> tu
             chosen[cls] = [str(Path(p).resolve()) for p in given.split(",")]
             loaded = [_member(path, info, ecfg.dataset, seconds) for path in chosen[cls]]
             nets = [net for net, _ in loaded]
-            own = {k: info["hparams"].get(k, getattr(TrainConfig, k)) for k in SIZE_FIELDS}
-            differ = {k: sorted({hp.get(k, getattr(TrainConfig, k)) for _, hp in loaded}) for k in SIZE_FIELDS}
-            differ = {k: v[0] if len(v) == 1 else v for k, v in differ.items() if v != [own[k]]}
-            sizes |= {cls: differ} if differ else {}
+            if differ := _other_sizes(info["hparams"], [hp for _, hp in loaded]):
+                sizes[cls] = differ
             by_class.append((classes[cls][0], nets[0] if len(nets) == 1 else SeedEnsemble(nets)))
             name += f" +{cls} model" + (f" (ensemble of {len(nets)})" if len(nets) > 1 else "")
         model = ByClass(model, by_class)
@@ -238,6 +236,18 @@ def _member(path: str, info: dict[str, Any], dataset: str, seconds: dict[str, fl
     if net_info.get("train_seconds"):
         seconds[net_info["checkpoint"]] = net_info["train_seconds"]
     return net, net_info["hparams"]
+
+
+def _other_sizes(own: dict[str, Any], members: list[dict[str, Any]]) -> dict[str, Any]:
+    """The network sizes of ``members`` (hyper-parameters) that differ from ``own``'s: size -> the members' value,
+    or their sorted values where they disagree."""
+    out: dict[str, Any] = {}
+    for key in SIZE_FIELDS:
+        default = getattr(TrainConfig, key)
+        values = sorted({hp.get(key, default) for hp in members})
+        if values != [own.get(key, default)]:
+            out[key] = values[0] if len(values) == 1 else values
+    return out
 
 
 def _windowing(hp: dict[str, Any]) -> tuple[Any, ...]:
