@@ -210,3 +210,34 @@ def test_the_levers_table_reads_each_lever_from_the_record_and_compares_with_the
     assert by_name["UST final fit (ensemble of 2) +pedestrian model"][6] == "500"  # its record's member seconds
     assert by_name["UST final fit (ensemble of 2) +pedestrian model"][1] == "pedestrian model (width 64)"
     assert [r[0] for r in rows[1:4]] == ["UST (ensemble of 2) +pedestrian model +rot-avg 8", "UST (w)", "UST-30"]
+
+
+def test_combinations_named_alike_with_other_class_models_are_rows_of_their_own() -> None:
+    """A combination's row name says which classes have their own models, not how those were trained: records of
+    the same name whose class models differ in loss weights or sizes are separate rows, each labelled by what
+    differs; the same class models over two seeds pool into one row."""
+    from ust_bench.bench.tables import latest_by_model
+
+    def combo(seed: int, wsade: float, weights: str, sizes: dict) -> dict:
+        return trained(50, seed, wsade) | {
+            "model": "UST +pedestrian model",
+            "class_models": {"pedestrian": [f"runs/p{seed}/best.ckpt"]},
+            "class_sizes": sizes,
+            "class_weights": {"pedestrian": weights},
+        }
+
+    two = {"pedestrian": {"n_layers": 2}}
+    rows = latest_by_model(
+        [
+            combo(0, 1.25, "wsade", two),
+            combo(1, 1.27, "wsade", two),
+            combo(0, 1.30, "0,0,0,2,1,0", two),
+            combo(0, 1.24, "wsade", {}),
+        ]
+    )
+    assert len(rows) == 3
+    by_name = {r["name"]: r for r in rows}
+    pooled = by_name["UST +pedestrian model (pedestrian sizes n_layers=2, pedestrian weights wsade)"]
+    assert pooled["seeds"] == [0, 1] and round(float(pooled["metrics"]["wsade"]), 3) == 1.26
+    assert "UST +pedestrian model (pedestrian sizes n_layers=2, pedestrian weights 0,0,0,2,1,0)" in by_name
+    assert float(by_name["UST +pedestrian model (no sizes, pedestrian weights wsade)"]["metrics"]["wsade"]) == 1.24

@@ -64,7 +64,14 @@ _NOT_SETTINGS: Final[frozenset[str]] = frozenset(
 )
 #: Record fields beside ``hparams`` that are settings of the scored run: the training length ``ablate`` records,
 #: the training data where a record names it, and a robustness record's perturbation.
-_SETTING_FIELDS: Final[tuple[str, ...]] = ("epochs", "train_data", "perturbation", "level")
+_SETTING_FIELDS: Final[tuple[str, ...]] = (
+    "epochs",
+    "train_data",
+    "perturbation",
+    "level",
+    "class_sizes",  # a combination's class models, otherwise named alike
+    "class_weights",
+)
 #: A ``Forecaster`` hyper-parameter -> the name of the same setting in ``TrainConfig`` (the one a label shows).
 _ALIASES: Final[dict[str, str]] = {"max_epochs": "epochs"}
 #: Settings a label names first, when they differ; the others follow alphabetically.
@@ -161,7 +168,14 @@ def _describe(key: str, value: Any, missing: object) -> str:
         return words if value else f"no {words}"
     if isinstance(value, float):
         return f"{key}={value:g}"
+    if isinstance(value, dict):  # per class: a combination's class models
+        what = key.removeprefix("class_")
+        return ", ".join(f"{cls} {what} " + _per_class(v) for cls, v in sorted(value.items())) or f"no {what}"
     return f"{key}={value}"
+
+
+def _per_class(value: Any) -> str:
+    return " ".join(f"{k}={v}" for k, v in value.items()) if isinstance(value, dict) else str(value)
 
 
 def _pool_seeds(runs: list[dict[str, Any]]) -> dict[str, Any]:

@@ -179,7 +179,8 @@ def combine(model: Any, name: str, info: dict[str, Any], ecfg: EvalConfig) -> tu
     """The predictor an evaluation asks for: ``model`` averaged with the ``ecfg.ensemble`` checkpoints (windowed
     alike), the objects of each ``ecfg.class_models`` class predicted by that class's checkpoint, and all of it
     averaged over ``ecfg.rotations`` rotations; its row name and description say so (``class_sizes``: each class
-    model's sizes that differ from ``model``'s, e.g. ``{"pedestrian": {"n_layers": 2}}``).
+    model's sizes that differ from ``model``'s, e.g. ``{"pedestrian": {"n_layers": 2}}``; ``class_weights``: each
+    class model's loss weights, e.g. ``{"pedestrian": "wsade"}``; both are settings of the row).
 
     Raises:
         ValueError: an ensemble or class model without a checkpoint, a member windowed differently, a multimodal
@@ -197,7 +198,7 @@ def combine(model: Any, name: str, info: dict[str, Any], ecfg: EvalConfig) -> tu
         info = info | {"ensemble": [info["checkpoint"], *(str(Path(p).resolve()) for p in ecfg.ensemble)]}
     if ecfg.class_models:
         classes = dict(get_dataset(ecfg.dataset).spec.metric_classes or {})
-        by_class, chosen, sizes = [], {}, {}
+        by_class, chosen, sizes, weights = [], {}, {}, {}
         for pair in ecfg.class_models:
             cls, sep, given = pair.partition("=")
             if not sep or cls not in classes:
@@ -208,10 +209,13 @@ def combine(model: Any, name: str, info: dict[str, Any], ecfg: EvalConfig) -> tu
             nets = [net for net, _ in loaded]
             if differ := _other_sizes(info["hparams"], [hp for _, hp in loaded]):
                 sizes[cls] = differ
+            weights[cls] = ",".join(
+                sorted({(hp.get("run_config") or {}).get("type_weights", "none") for _, hp in loaded})
+            )
             by_class.append((classes[cls][0], nets[0] if len(nets) == 1 else SeedEnsemble(nets)))
             name += f" +{cls} model" + (f" (ensemble of {len(nets)})" if len(nets) > 1 else "")
         model = ByClass(model, by_class)
-        info = info | {"class_models": chosen} | ({"class_sizes": sizes} if sizes else {})
+        info = info | {"class_models": chosen, "class_sizes": sizes, "class_weights": weights}
     if ecfg.rotations > 1:
         model = RotationAveraged(model, ecfg.rotations)
         name += f" +rot-avg {ecfg.rotations}"
