@@ -340,6 +340,12 @@ def display_name(key: str) -> str:
 NO_CONTEXT: Final[str] = "without context"
 
 
+def loss_weights(hp: dict[str, Any]) -> str:
+    """A checkpoint's ``--type-weights`` as given (``none``, ``wsade`` or six numbers), from its resolved config, or
+    for a checkpoint without one the weights it trained with."""
+    return (hp.get("run_config") or {}).get("type_weights", hp.get("type_weights") or "none")
+
+
 def checkpoint_name(hp: dict[str, Any]) -> str:
     """The table row of a checkpoint: its network, and every setting that makes it a variant.
 
@@ -375,7 +381,7 @@ def checkpoint_name(hp: dict[str, Any]) -> str:
         name += f" +drop-aug {hp['augment_drop']:g}"
     if hp.get("train_full_tracks", False):
         name += " +all-tracks"
-    weights = (hp.get("run_config") or {}).get("type_weights", hp.get("type_weights") or "none")
+    weights = loss_weights(hp)
     if weights not in ("", "none"):  # the paper's pedestrian model: "increasing the pedestrians' weight in the loss"
         name += " (wsade-weighted loss)" if weights == "wsade" else " (weighted loss)"
     if hp.get("context_gate", False):

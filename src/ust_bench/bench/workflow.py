@@ -30,6 +30,7 @@ from ust_bench.bench.runner import (
     fold_checkpoint,
     fold_mean,
     fold_runs,
+    loss_weights,
     predictor_with_data,
     recorded_windowing,
     score_submission,
@@ -209,9 +210,7 @@ def combine(model: Any, name: str, info: dict[str, Any], ecfg: EvalConfig) -> tu
             nets = [net for net, _ in loaded]
             if differ := _other_sizes(info["hparams"], [hp for _, hp in loaded]):
                 sizes[cls] = differ
-            weights[cls] = ",".join(
-                sorted({(hp.get("run_config") or {}).get("type_weights", "none") for _, hp in loaded})
-            )
+            weights[cls] = ",".join(sorted({loss_weights(hp) for _, hp in loaded}))
             by_class.append((classes[cls][0], nets[0] if len(nets) == 1 else SeedEnsemble(nets)))
             name += f" +{cls} model" + (f" (ensemble of {len(nets)})" if len(nets) > 1 else "")
         model = ByClass(model, by_class)

@@ -39,8 +39,8 @@ ENTRY = DatasetEntry(
     # epochs with a cosine schedule (validation WSADE 1.312 against 1.387 after 20), the residual output (the train
     # default), and neighbours within 30 m rather than the store's 50 m (three seeds: 1.300 against 1.313, in half
     # the training time), and three Linear-BN-ReLU blocks per stage rather than two (seeds 0 and 1: 1.272 against
-    # 1.300, in 1.8x the training time); the paper's pedestrian loss weighting is the combination's class model, not the
-    # recipe's
+    # 1.300, in 1.8x the training time); the paper's pedestrian loss weighting is the combination's class model, not
+    # the recipe's
     recipe={"epochs": 50, "schedule": "cosine", "dec_output": "residual", "context_range": 30.0, "n_layers": 3},
     reproduction=Reproduction(
         train="apolloscape/prediction_train",
@@ -51,8 +51,9 @@ ENTRY = DatasetEntry(
     ),
     # chosen on the validation files (docs/results.md, issue 20): the recipe (seed 0) for the vehicles, the paper's
     # separate pedestrian model (the pedestrians' loss weight raised, two seeds) for the pedestrians and the bicycles,
-    # and 8-fold test-time rotation averaging. The class models keep the two blocks per stage they were chosen at
-    # (three-block class models were not measured)
+    # and 8-fold test-time rotation averaging. The class models keep the two blocks per stage they were chosen and
+    # scored on the test set at; a three-block one, measured after (seed 0: validation 1.240 against 1.253), has no
+    # final fit yet
     combination=Combination(
         seeds=(0,),
         class_models={
